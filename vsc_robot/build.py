@@ -1,0 +1,118 @@
+"""Scenario -> plant + nominal model + controller + initial state (no simulation here)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vsc_robot import models
+from vsc_robot.controller import Ch4Design, SlidingModeController
+from vsc_robot.errors import ScenarioError
+from vsc_robot.nominal import NominalModel
+from vsc_robot.paths import CosinePath
+from vsc_robot.plant import Plant
+from vsc_robot.scenario import Scenario, validate_dims
+
+
+@dataclass(frozen=True)
+class Setup:
+    """Everything one run needs, built from a scenario.
+
+    Attributes:
+        scenario: The scenario.
+        plant: True plant (true payload).
+        nominal: Nominal model (nominal payload).
+        path: Desired path.
+        design: Controller design numbers.
+        controller: The controller node (not yet reset).
+        q0: Initial angles, shape (n,), rad.
+        qd0: Initial velocities, shape (n,), rad/s.
+        e_hat0: Observer's initial estimate, shape (2n,).
+    """
+
+    scenario: Scenario
+    plant: Plant
+    nominal: NominalModel
+    path: CosinePath
+    design: Ch4Design
+    controller: SlidingModeController
+    q0: np.ndarray
+    qd0: np.ndarray
+    e_hat0: np.ndarray
+
+
+def plant_xml(s: Scenario, payload: float | None = None) -> str:
+    """MJCF of the scenario's arm with ``payload`` (default: the true payload)."""
+    p = s.plant
+    return models.compose(p.model, p.payload if payload is None else payload, inertia=p.inertia,
+                          gravity=p.gravity, physics_dt=p.physics_dt, joint_damping=p.joint_damping)
+
+
+def nominal_model(s: Scenario, payload: float | None = None) -> NominalModel:
+    """Pinocchio model of the scenario's arm with ``payload`` (default: the nominal payload).
+
+    The nominal side never carries the plant's joint damping: it is unmodelled.
+    """
+    p = s.plant
+    xml = models.compose(p.model, s.nominal.payload if payload is None else payload, inertia=p.inertia,
+                         gravity=p.gravity, physics_dt=p.physics_dt)
+    return NominalModel(xml, gravity=p.gravity)
+
+
+def scenario_design(s: Scenario, nominal: NominalModel, path: CosinePath) -> Ch4Design:
+    """The design numbers: from the scenario where given, else computed (vsc_robot.design)."""
+    c = s.controller
+    given = {k: getattr(c, k) for k in ("beta", "rho_const", "rho_quad", "sat_a_min", "sat_a_max", "sat_b_min",
+                                        "sat_b_max")}
+    if not all(given.values()):
+        from vsc_robot import design as design_mod
+
+        computed = design_mod.design_for_scenario(s, nominal, path)
+        fields = {k: (np.asarray(v, float) if v else getattr(computed, k)) for k, v in given.items()}
+    else:
+        fields = {k: np.asarray(v, float) for k, v in given.items()}
+    return Ch4Design(surface_slope=np.asarray(c.surface_slope, float), projection_cs=c.projection_cs,
+                     projection_cz=c.projection_cz, region_norm=c.region_norm, projection=c.nominal_projection,
+                     **fields)
+
+
+def build(s: Scenario) -> Setup:
+    """Builds the plant, nominal model, path, design and controller of a scenario."""
+    plant = Plant(plant_xml(s))
+    n = plant.n_joints
+    validate_dims(s, n)
+    nominal = nominal_model(s)
+    path = CosinePath.from_degrees(s.path.q0_deg, s.path.amplitude_deg, s.path.omega)
+    design = scenario_design(s, nominal, path)
+    c = s.controller
+    controller = SlidingModeController(nominal, path, design, eps=c.eps, alpha1=c.alpha1, alpha2=c.alpha2,
+                                       control_dt=s.control_dt, switching=c.switching, mu=c.mu)
+    e0 = np.asarray(s.initial.e0, float).reshape(n, 2)
+    th_d, th_d_dot, _ = path(0.0)
+    q0 = th_d + e0[:, 0]
+    qd0 = th_d_dot + e0[:, 1]
+    if isinstance(s.initial.e_hat0, str):
+        e_hat0 = np.zeros(2 * n) if s.initial.e_hat0 == "zero" else e0.reshape(-1).copy()
+    else:
+        e_hat0 = np.asarray(s.initial.e_hat0, float)
+    return Setup(s, plant, nominal, path, design, controller, q0, qd0, e_hat0)
+
+
+def measurement(s: Scenario, n: int, n_steps: int):
+    """The sensor model ``(k, q_true) -> q_meas``, or None for perfect measurement.
+
+    Noise is drawn once, up front, from the scenario's seed: same seed, same run.
+    """
+    se = s.sensor
+    if se.noise_std == 0 and se.quantization == 0:
+        return None
+    rng = np.random.default_rng(s.seed)
+    noise = rng.normal(0.0, se.noise_std, size=(n_steps, n)) if se.noise_std else np.zeros((n_steps, n))
+    qz = se.quantization
+
+    def measure(k: int, q: np.ndarray) -> np.ndarray:
+        y = q + noise[k]
+        return np.round(y / qz) * qz if qz else y
+
+    return measure

@@ -1,0 +1,100 @@
+"""MJCF composition with dm_control's ``mjcf``: one source file, one payload per model.
+
+The plant (MuJoCo, true payload) and the nominal model (Pinocchio, nominal
+payload) are both built from the XML this module returns, so they describe the
+same arm and differ only where a scenario says they do.
+
+Conventions every arm model in ``assets/mjcf`` follows: one hinge joint per
+degree of freedom, one ``motor`` per joint, and a jointless body named
+``payload`` at the tool frame whose inertial mass is the payload.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless: dm_control must not try glfw
+
+from dm_control import mjcf  # noqa: E402
+
+from vsc_robot.errors import ScenarioError  # noqa: E402
+
+MJCF_DIR = Path(__file__).resolve().parents[1] / "assets" / "mjcf"
+
+
+def model_path(model: str) -> Path:
+    """Resolves a model name (``two_link``) or a path to an MJCF file."""
+    p = Path(model)
+    if p.suffix == ".xml" and p.exists():
+        return p
+    cand = MJCF_DIR / f"{model}.xml"
+    if cand.exists():
+        return cand
+    known = sorted(f.stem for f in MJCF_DIR.glob("*.xml"))
+    raise ScenarioError(f"plant.model: unknown model {model!r} (available: {', '.join(known)})")
+
+
+def thesis_link2_inertia(m2: float, lc2_link: float, l2: float, payload: float) -> float:
+    """Link 2's own inertia about its COM that makes link 2 + payload match the thesis.
+
+    The thesis approximates the combined inertia about the combined COM by
+    (m2 + m_l) l2^2 / 12. With a point payload at the tip, link 2's own inertia
+    must then be that value minus the parallel-axis terms of both parts.
+
+    Args:
+        m2: Link 2 mass, kg.
+        lc2_link: Link 2's own COM distance from joint 2, m.
+        l2: Link 2 length (payload position), m.
+        payload: Payload mass, kg.
+
+    Returns:
+        Inertia about link 2's COM, kg m^2.
+    """
+    mt = m2 + payload
+    lc = (m2 * lc2_link + payload * l2) / mt
+    value = mt * l2 ** 2 / 12 - m2 * (lc - lc2_link) ** 2 - payload * (l2 - lc) ** 2
+    if value <= 0:
+        raise ScenarioError(f"plant.inertia: 'thesis' inertia is not physical for payload {payload} kg")
+    return value
+
+
+def compose(model: str = "two_link", payload: float = 0.0, *, inertia: str = "exact", gravity: float = 9.81,
+            physics_dt: float = 1e-4, joint_damping: float = 0.0) -> str:
+    """Returns the MJCF text of ``model`` carrying ``payload``.
+
+    Args:
+        model: Model name in ``assets/mjcf`` or a path.
+        payload: Payload mass, kg.
+        inertia: ``"exact"`` or ``"thesis"`` (two-link arm only, see :func:`thesis_link2_inertia`).
+        gravity: Gravity magnitude, m/s^2, along -z.
+        physics_dt: Simulator time step, s.
+        joint_damping: Viscous damping on every hinge, N m s/rad.
+
+    Returns:
+        Full-precision MJCF XML (dm_control writes 17 significant digits).
+    """
+    root = mjcf.from_path(str(model_path(model)))
+    body = root.find("body", "payload")
+    if body is None or body.inertial is None:
+        raise ScenarioError(f"plant.model: {model!r} has no body named 'payload' with an <inertial>")
+    body.inertial.mass = float(payload)
+    if inertia == "thesis":
+        link2 = root.find("body", "link2")
+        if link2 is None or link2.inertial is None:
+            raise ScenarioError("plant.inertia: 'thesis' needs a two-link model with body 'link2'")
+        i2 = thesis_link2_inertia(float(link2.inertial.mass), float(link2.inertial.pos[0]),
+                                  float(body.pos[0]), float(payload))
+        link2.inertial.diaginertia = [i2, i2, i2]
+    root.option.gravity = [0.0, 0.0, -float(gravity)]
+    root.option.timestep = float(physics_dt)
+    if joint_damping:
+        for joint in root.find_all("joint"):
+            joint.damping = float(joint_damping)
+    return root.to_xml_string()
+
+
+def joint_names(xml: str) -> list[str]:
+    """Hinge joint names in tree order."""
+    root = mjcf.from_xml_string(xml)
+    return [j.name for j in root.find_all("joint")]

@@ -1,0 +1,117 @@
+"""The true plant: a MuJoCo arm with its real payload. The only module that imports ``mujoco``.
+
+Like dm_control's ``Physics``, the plant owns the simulator state. The
+controller never sees it: the simulation loop passes positions only, and the
+true velocities are read for metrics and logging.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+
+class Plant:
+    """A torque-driven MuJoCo arm.
+
+    Args:
+        xml: MJCF text (from :func:`vsc_robot.models.compose`).
+    """
+
+    def __init__(self, xml: str):
+        self.model = mujoco.MjModel.from_xml_string(xml)
+        self.data = mujoco.MjData(self.model)
+        if self.model.nu != self.model.nv or self.model.nq != self.model.nv:
+            raise ValueError(f"plant: expected one hinge and one motor per joint, got nq={self.model.nq}, "
+                             f"nv={self.model.nv}, nu={self.model.nu}")
+        self.n_joints = self.model.nv
+        self.dt = float(self.model.opt.timestep)
+        # Views into MuJoCo's buffers, so the hot loop does no attribute lookups.
+        self.qpos = self.data.qpos
+        self.qvel = self.data.qvel
+        self.ctrl = self.data.ctrl
+
+    def reset(self, q0: np.ndarray, qd0: np.ndarray) -> None:
+        """Sets the state (rad, rad/s) and time 0."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = q0
+        self.data.qvel[:] = qd0
+        mujoco.mj_forward(self.model, self.data)
+
+    def step(self, tau: np.ndarray, n_substeps: int = 1) -> None:
+        """Holds ``tau`` (N m, shape (n,)) for ``n_substeps`` physics steps (zero-order hold)."""
+        self.ctrl[:] = tau
+        mujoco.mj_step(self.model, self.data, n_substeps)
+
+    def bare_step(self) -> None:
+        """One ``mj_step`` with the current controls (benchmark baseline)."""
+        mujoco.mj_step(self.model, self.data)
+
+    # ----------------------------------------------------------- offline queries (not in the loop)
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """H(q), shape (n, n), kg m^2."""
+        d = mujoco.MjData(self.model)
+        d.qpos[:] = q
+        mujoco.mj_forward(self.model, d)
+        out = np.zeros((self.n_joints, self.n_joints))
+        mujoco.mj_fullM(self.model, d, out) if _FULLM_NEW else mujoco.mj_fullM(self.model, out, d.qM)
+        return out
+
+    def bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """C(q, qd) qd + g(q), shape (n,), N m."""
+        d = mujoco.MjData(self.model)
+        d.qpos[:] = q
+        d.qvel[:] = qd
+        mujoco.mj_forward(self.model, d)
+        return d.qfrc_bias.copy()
+
+    def body_positions(self, q_traj: np.ndarray, bodies: list[str]) -> np.ndarray:
+        """World positions of ``bodies`` along a joint trajectory.
+
+        Args:
+            q_traj: Joint angles, shape (T, n), rad.
+            bodies: Body names.
+
+        Returns:
+            Positions, shape (T, len(bodies), 3), m.
+        """
+        d = mujoco.MjData(self.model)
+        ids = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, b) for b in bodies]
+        out = np.empty((len(q_traj), len(ids), 3))
+        for k, q in enumerate(q_traj):
+            d.qpos[:] = q
+            mujoco.mj_kinematics(self.model, d)
+            out[k] = d.xpos[ids]
+        return out
+
+    def body_names(self) -> list[str]:
+        """Names of all bodies but the world, in tree order."""
+        return [mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(1, self.model.nbody)]
+
+    def joint_ranges(self) -> np.ndarray:
+        """Joint limits from the model, shape (n, 2), rad (inf where unlimited)."""
+        r = np.array(self.model.jnt_range, dtype=float)
+        r[~self.model.jnt_limited.astype(bool)] = (-np.inf, np.inf)
+        return r
+
+
+def _fullm_takes_data() -> bool:
+    # mujoco >= 4: mj_fullM(model, data, dst); mujoco 3: mj_fullM(model, dst, M).
+    return int(mujoco.__version__.split(".")[0]) >= 4
+
+
+_FULLM_NEW = _fullm_takes_data()
+
+
+def bare_step_cost_us(xml: str, n_steps: int = 20000) -> float:
+    """Microseconds per bare ``mj_step`` on ``xml`` from Python (benchmark baseline)."""
+    import time
+
+    p = Plant(xml)
+    p.reset(np.zeros(p.n_joints), np.zeros(p.n_joints))
+    for _ in range(200):
+        mujoco.mj_step(p.model, p.data)
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        mujoco.mj_step(p.model, p.data)
+    return (time.perf_counter() - t0) / n_steps * 1e6

@@ -1,0 +1,480 @@
+"""Typed scenarios: TOML file -> overrides -> validated, frozen dataclasses.
+
+A scenario holds everything a run depends on, the seed included, so that the
+same scenario gives the same result. Unknown keys, wrong types and values out
+of range raise :class:`~vsc_robot.errors.ScenarioError` naming the dotted field.
+
+Overrides (``--set controller.eps=0.0025``) are applied to the raw mapping
+before validation, so a file and its overrides pass through one validator.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from vsc_robot.errors import ScenarioError
+
+Vec = tuple[float, ...]
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SCENARIO_DIR = REPO_ROOT / "scenarios"
+DEFAULT_SCENARIO = SCENARIO_DIR / "oh1994_two_link.toml"
+
+
+@dataclass(frozen=True)
+class PlantSpec:
+    """The true plant simulated by MuJoCo.
+
+    Attributes:
+        model: MJCF model name in ``assets/mjcf`` (without ``.xml``) or a path.
+        payload: True payload mass at the tool, kg (>= 0).
+        inertia: ``"exact"`` (point-mass payload, parallel-axis theorem) or
+            ``"thesis"`` (link 2 + payload inertia = (m2 + m_l) l2^2 / 12, the
+            thesis' approximation; two-link arm only).
+        physics_dt: MuJoCo time step, s (> 0).
+        gravity: Gravity magnitude, m/s^2 (>= 0).
+        joint_damping: Viscous damping on every joint, N m s/rad (>= 0); 0 is the thesis' plant.
+    """
+
+    model: str = "two_link"
+    payload: float = 1.2
+    inertia: str = "exact"
+    physics_dt: float = 1e-4
+    gravity: float = 9.81
+    joint_damping: float = 0.0
+
+
+@dataclass(frozen=True)
+class NominalSpec:
+    """The controller's nominal model (Pinocchio) and the payload range it assumes.
+
+    Attributes:
+        payload: Nominal payload mass, kg (within [payload_min, payload_max]).
+        payload_min: Smallest payload the design must cover, kg.
+        payload_max: Largest payload the design must cover, kg.
+    """
+
+    payload: float = 0.6
+    payload_min: float = 0.0
+    payload_max: float = 1.2
+
+
+@dataclass(frozen=True)
+class PathSpec:
+    """Desired joint path theta_d(t) = q0 + amplitude * (1 - cos(omega t)).
+
+    Attributes:
+        kind: ``"cosine"`` (the thesis' path family).
+        q0_deg: Start configuration, deg, one per joint.
+        amplitude_deg: Amplitude per joint, deg.
+        omega: Angular frequency, rad/s (> 0).
+    """
+
+    kind: str = "cosine"
+    q0_deg: Vec = (-90.0, 170.0)
+    amplitude_deg: Vec = (52.5, -60.0)
+    omega: float = 1.26
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """The output-feedback sliding-mode controller (thesis Chapter 4).
+
+    Design numbers left empty (``beta``, ``rho_*``, ``sat_*``) are computed by
+    :mod:`vsc_robot.design` from the nominal model; given here they are used as is.
+
+    Attributes:
+        eps: Observer parameter epsilon, s (> 0); observer gains alpha/eps^i.
+        alpha1: Observer gain alpha1 (> 0).
+        alpha2: Observer gain alpha2 (> 0); s^2 + alpha1 s + alpha2 must have real roots.
+        surface_slope: m_i of sigma_i = m_i e1_i + e2_i, 1/s (> 0), one per joint.
+        switching: ``"sgn"`` (discontinuous) or ``"sat"`` (sat(sigma/mu)).
+        mu: Boundary-layer width for ``"sat"``, rad/s (> 0).
+        control_dt: Control period, s; a whole multiple of plant.physics_dt. 0 means equal to it.
+        beta: beta_i of the switching gain rho_i + beta_i, one per joint.
+        rho_const: c_i of rho_i = c_i + sum_{j<=k} a_ijk |qd_j qd_k|, one per joint.
+        rho_quad: a_ijk per joint i, flattened over j <= k (row-major upper triangle).
+        sat_a_min: Lower level of sat(m e2 + F01), one per joint.
+        sat_a_max: Upper level of sat(m e2 + F01), one per joint.
+        sat_b_min: Lower level of sat(rho + beta), one per joint.
+        sat_b_max: Upper level of sat(rho + beta), one per joint.
+        region_cs: Region of interest, bound on sigma (> 0).
+        region_cz: Region of interest, bound on sqrt(V(e1)) (> 0).
+        region_norm: ``"componentwise"`` or ``"euclidean"`` norm for both bounds.
+        projection_cs: Omega_s bound on sigma used to make F0 globally bounded (>= region_cs).
+        projection_cz: Omega_s bound on e1 used to make F0 globally bounded (>= region_cz).
+        nominal_projection: ``"radial"`` (evaluate F0 at the projection of e_hat onto
+            Omega_s) or ``"none"``.
+        gamma: gamma of beta = (I - N)^-1 (N k_s + gamma), used when beta is computed.
+    """
+
+    eps: float = 0.005
+    alpha1: float = 2.0
+    alpha2: float = 1.0
+    surface_slope: Vec = (2.0, 2.0)
+    switching: str = "sgn"
+    mu: float = 0.05
+    control_dt: float = 0.0
+    beta: Vec = ()
+    rho_const: Vec = ()
+    rho_quad: tuple[Vec, ...] = ()
+    sat_a_min: Vec = ()
+    sat_a_max: Vec = ()
+    sat_b_min: Vec = ()
+    sat_b_max: Vec = ()
+    region_cs: float = 1.0
+    region_cz: float = 0.5
+    region_norm: str = "componentwise"
+    projection_cs: float = 1.2
+    projection_cz: float = 0.5
+    nominal_projection: str = "radial"
+    gamma: Vec = ()
+
+
+@dataclass(frozen=True)
+class InitialSpec:
+    """Initial conditions in error coordinates, ordered per joint [e1_1, e2_1, e1_2, e2_2, ...].
+
+    Attributes:
+        e0: Plant's initial error (rad, rad/s), 2n values.
+        e_hat0: Observer's initial estimate: ``"zero"``, ``"matched"`` (= e0) or 2n values.
+    """
+
+    e0: Vec = (0.2, 0.0, 0.0, 0.0)
+    e_hat0: Vec | str = "zero"
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """Position measurement imperfections (the seed drives the noise).
+
+    Attributes:
+        noise_std: Standard deviation of additive white noise on q_meas, rad (>= 0).
+        quantization: Encoder resolution, rad (>= 0; 0 = none).
+    """
+
+    noise_std: float = 0.0
+    quantization: float = 0.0
+
+
+@dataclass(frozen=True)
+class SimSpec:
+    """Simulation horizon and metric settings.
+
+    Attributes:
+        duration: Simulated time T, s (> 0).
+        window: Ultimate window [a, b] for tracking-error metrics, s; b = 0 means T.
+        sigma_threshold: |sigma_i| threshold for ``reaching_time``, rad/s (> 0).
+        max_abs_velocity: Divergence guard on |qdot|, rad/s (> 0).
+    """
+
+    duration: float = 2.5
+    window: Vec = (1.0, 0.0)
+    sigma_threshold: float = 0.05
+    max_abs_velocity: float = 1e3
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One run, fully specified.
+
+    Attributes:
+        name: Run name (letters, digits, ``-_.=,``).
+        seed: Seed of every random draw in the run (>= 0).
+        description: Free text.
+    """
+
+    name: str = "scenario"
+    seed: int = 0
+    description: str = ""
+    plant: PlantSpec = field(default_factory=PlantSpec)
+    nominal: NominalSpec = field(default_factory=NominalSpec)
+    path: PathSpec = field(default_factory=PathSpec)
+    controller: ControllerSpec = field(default_factory=ControllerSpec)
+    initial: InitialSpec = field(default_factory=InitialSpec)
+    sensor: SensorSpec = field(default_factory=SensorSpec)
+    sim: SimSpec = field(default_factory=SimSpec)
+
+    @property
+    def control_dt(self) -> float:
+        """Control period, s (``controller.control_dt`` or the physics step)."""
+        return self.controller.control_dt or self.plant.physics_dt
+
+    @property
+    def window(self) -> tuple[float, float]:
+        """Ultimate window (a, b), s, with b resolved to the duration."""
+        a, b = self.sim.window
+        return float(a), float(b or self.sim.duration)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain mapping (lists for tuples), suitable for TOML/JSON."""
+        return _plain(dataclasses.asdict(self))
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+def _plain(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp)).replace("typing.", "")
+
+
+def _coerce(value: Any, tp: Any, where: str) -> Any:
+    """Check ``value`` against annotation ``tp``; returns the frozen form."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        errors = []
+        for alt in typing.get_args(tp):
+            try:
+                return _coerce(value, alt, where)
+            except ScenarioError as exc:
+                errors.append(str(exc))
+        raise ScenarioError(f"{where}: expected one of {' | '.join(_type_name(a) for a in typing.get_args(tp))}, "
+                            f"got {value!r}")
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise ScenarioError(f"{where}: expected a list, got {value!r}")
+        item_tp = args[0]
+        return tuple(_coerce(v, item_tp, f"{where}[{i}]") for i, v in enumerate(value))
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ScenarioError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ScenarioError(f"{where}: must be finite, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ScenarioError(f"{where}: expected a string, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(tp):
+        return build_dataclass(tp, value, where)
+    raise TypeError(f"unsupported annotation {tp!r} at {where}")  # programming error
+
+
+def build_dataclass(cls: type, raw: Any, where: str) -> Any:
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{where or 'scenario'}: expected a table, got {raw!r}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(raw) - names)
+    if unknown:
+        prefix = f"{where}." if where else ""
+        raise ScenarioError(f"{prefix}{unknown[0]}: unknown key (allowed: {', '.join(sorted(names))})")
+    kwargs = {}
+    for name, value in raw.items():
+        kwargs[name] = _coerce(value, hints[name], f"{where}.{name}" if where else name)
+    return cls(**kwargs)
+
+
+def _check(cond: bool, where: str, allowed: str, value: Any) -> None:
+    if not cond:
+        raise ScenarioError(f"{where}: must be {allowed} (got {value!r})")
+
+
+def validate(s: Scenario) -> Scenario:
+    """Range checks that do not need the model; raises ScenarioError naming the field."""
+    import re
+
+    _check(bool(re.fullmatch(r"[A-Za-z0-9_.=,+\-]+", s.name)), "name",
+           "letters, digits and _.=,+- only", s.name)
+    _check(s.seed >= 0, "seed", ">= 0", s.seed)
+    p = s.plant
+    _check(p.payload >= 0, "plant.payload", ">= 0 kg", p.payload)
+    _check(p.inertia in ("exact", "thesis"), "plant.inertia", "'exact' or 'thesis'", p.inertia)
+    _check(0 < p.physics_dt <= 0.01, "plant.physics_dt", "in (0, 0.01] s", p.physics_dt)
+    _check(p.gravity >= 0, "plant.gravity", ">= 0 m/s^2", p.gravity)
+    _check(p.joint_damping >= 0, "plant.joint_damping", ">= 0 N m s/rad", p.joint_damping)
+    n = s.nominal
+    _check(n.payload_min >= 0, "nominal.payload_min", ">= 0 kg", n.payload_min)
+    _check(n.payload_max >= n.payload_min, "nominal.payload_max", f">= nominal.payload_min = {n.payload_min}",
+           n.payload_max)
+    _check(n.payload_min <= n.payload <= n.payload_max, "nominal.payload",
+           f"in [{n.payload_min}, {n.payload_max}] kg", n.payload)
+    pa = s.path
+    _check(pa.kind == "cosine", "path.kind", "'cosine'", pa.kind)
+    _check(pa.omega > 0, "path.omega", "> 0 rad/s", pa.omega)
+    _check(len(pa.q0_deg) == len(pa.amplitude_deg), "path.amplitude_deg",
+           f"a list of {len(pa.q0_deg)} values (one per joint, like path.q0_deg)", list(pa.amplitude_deg))
+    c = s.controller
+    _check(c.eps > 0, "controller.eps", "> 0 s", c.eps)
+    _check(c.alpha1 > 0, "controller.alpha1", "> 0", c.alpha1)
+    _check(c.alpha2 > 0, "controller.alpha2", "> 0", c.alpha2)
+    _check(c.alpha1 ** 2 >= 4 * c.alpha2, "controller.alpha2",
+           f"<= alpha1^2/4 = {c.alpha1 ** 2 / 4:g} (real observer roots)", c.alpha2)
+    _check(all(m > 0 for m in c.surface_slope), "controller.surface_slope", "> 0 per joint", list(c.surface_slope))
+    _check(c.switching in ("sgn", "sat"), "controller.switching", "'sgn' or 'sat'", c.switching)
+    _check(c.mu > 0, "controller.mu", "> 0 rad/s", c.mu)
+    _check(c.control_dt >= 0, "controller.control_dt", ">= 0 s (0 = physics step)", c.control_dt)
+    if c.control_dt:
+        ratio = c.control_dt / p.physics_dt
+        _check(abs(ratio - round(ratio)) < 1e-9 * max(1.0, ratio) and round(ratio) >= 1, "controller.control_dt",
+               f"a whole multiple of plant.physics_dt = {p.physics_dt:g} s", c.control_dt)
+    _check(c.region_cs > 0, "controller.region_cs", "> 0", c.region_cs)
+    _check(c.region_cz > 0, "controller.region_cz", "> 0", c.region_cz)
+    _check(c.region_norm in ("componentwise", "euclidean"), "controller.region_norm",
+           "'componentwise' or 'euclidean'", c.region_norm)
+    _check(c.projection_cs >= c.region_cs, "controller.projection_cs", f">= controller.region_cs = {c.region_cs}",
+           c.projection_cs)
+    _check(c.projection_cz >= c.region_cz, "controller.projection_cz", f">= controller.region_cz = {c.region_cz}",
+           c.projection_cz)
+    _check(c.nominal_projection in ("radial", "none"), "controller.nominal_projection", "'radial' or 'none'",
+           c.nominal_projection)
+    for name in ("sat_a_min", "sat_a_max", "sat_b_min", "sat_b_max", "beta", "rho_const"):
+        pass
+    if c.sat_a_min and c.sat_a_max:
+        _check(all(a <= b for a, b in zip(c.sat_a_min, c.sat_a_max)), "controller.sat_a_max",
+               ">= controller.sat_a_min per joint", list(c.sat_a_max))
+    if c.sat_b_min and c.sat_b_max:
+        _check(all(a <= b for a, b in zip(c.sat_b_min, c.sat_b_max)), "controller.sat_b_max",
+               ">= controller.sat_b_min per joint", list(c.sat_b_max))
+        _check(all(a >= 0 for a in c.sat_b_min), "controller.sat_b_min", ">= 0 per joint", list(c.sat_b_min))
+    _check(all(b >= 0 for b in c.beta), "controller.beta", ">= 0 per joint", list(c.beta))
+    _check(all(g > 0 for g in c.gamma), "controller.gamma", "> 0 per joint", list(c.gamma))
+    i = s.initial
+    if isinstance(i.e_hat0, str):
+        _check(i.e_hat0 in ("zero", "matched"), "initial.e_hat0", "'zero', 'matched' or a list of 2n numbers",
+               i.e_hat0)
+    se = s.sensor
+    _check(se.noise_std >= 0, "sensor.noise_std", ">= 0 rad", se.noise_std)
+    _check(se.quantization >= 0, "sensor.quantization", ">= 0 rad", se.quantization)
+    si = s.sim
+    _check(si.duration > 0, "sim.duration", "> 0 s", si.duration)
+    _check(len(si.window) == 2, "sim.window", "two numbers [a, b] (b = 0 means the duration)", list(si.window))
+    a, b = s.window
+    _check(0 <= a < b <= si.duration + 1e-12, "sim.window", f"0 <= a < b <= sim.duration = {si.duration:g} s",
+           list(si.window))
+    _check(si.sigma_threshold > 0, "sim.sigma_threshold", "> 0", si.sigma_threshold)
+    _check(si.max_abs_velocity > 0, "sim.max_abs_velocity", "> 0 rad/s", si.max_abs_velocity)
+    return s
+
+
+def validate_dims(s: Scenario, n_joints: int) -> None:
+    """Checks every per-joint list against the model's joint count."""
+    c = s.controller
+    per_joint = {
+        "path.q0_deg": s.path.q0_deg,
+        "path.amplitude_deg": s.path.amplitude_deg,
+        "controller.surface_slope": c.surface_slope,
+    }
+    optional = {
+        "controller.beta": c.beta, "controller.rho_const": c.rho_const, "controller.sat_a_min": c.sat_a_min,
+        "controller.sat_a_max": c.sat_a_max, "controller.sat_b_min": c.sat_b_min,
+        "controller.sat_b_max": c.sat_b_max, "controller.gamma": c.gamma,
+    }
+    for where, vals in list(per_joint.items()) + [(k, v) for k, v in optional.items() if v]:
+        _check(len(vals) == n_joints, where, f"a list of {n_joints} values (one per joint)", list(vals))
+    if c.rho_quad:
+        npairs = n_joints * (n_joints + 1) // 2
+        _check(len(c.rho_quad) == n_joints and all(len(r) == npairs for r in c.rho_quad), "controller.rho_quad",
+               f"{n_joints} lists of {npairs} coefficients (j <= k)", [list(r) for r in c.rho_quad])
+    _check(len(s.initial.e0) == 2 * n_joints, "initial.e0", f"a list of {2 * n_joints} values", list(s.initial.e0))
+    if not isinstance(s.initial.e_hat0, str):
+        _check(len(s.initial.e_hat0) == 2 * n_joints, "initial.e_hat0", f"a list of {2 * n_joints} values",
+               list(s.initial.e_hat0))
+
+
+def parse_value(text: str) -> Any:
+    """Parses an override value as TOML (numbers, lists, booleans); bare words stay strings."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(raw: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """Returns a copy of ``raw`` with dotted-name overrides applied (unknown names are errors)."""
+    out = copy.deepcopy(raw)
+    for dotted, value in overrides.items():
+        parts = dotted.split(".")
+        cls: Any = Scenario
+        node = out
+        for k, part in enumerate(parts):
+            names = {f.name: f for f in dataclasses.fields(cls)}
+            if part not in names:
+                raise ScenarioError(f"{dotted}: unknown field '{part}' (allowed: {', '.join(sorted(names))})")
+            tp = typing.get_type_hints(cls)[part]
+            if k == len(parts) - 1:
+                if dataclasses.is_dataclass(tp):
+                    raise ScenarioError(f"{dotted}: is a section; set one of its fields")
+                node[part] = value
+            else:
+                if not dataclasses.is_dataclass(tp):
+                    raise ScenarioError(f"{dotted}: '{part}' is not a section")
+                node = node.setdefault(part, {})
+                cls = tp
+    return out
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """Parses ``FIELD=VALUE`` strings."""
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ScenarioError(f"--set {item}: expected FIELD=VALUE, e.g. controller.eps=0.0025")
+        key, value = item.split("=", 1)
+        out[key.strip()] = parse_value(value.strip())
+    return out
+
+
+def from_dict(raw: dict[str, Any]) -> Scenario:
+    """Validated scenario from a plain mapping."""
+    return validate(build_dataclass(Scenario, raw, ""))
+
+
+def resolve_path(path: str | Path) -> Path:
+    """A scenario path as given, or a bare name looked up in ``scenarios/``."""
+    p = Path(path)
+    if p.exists():
+        return p
+    for cand in (SCENARIO_DIR / p, SCENARIO_DIR / f"{p}.toml"):
+        if cand.exists():
+            return cand
+    raise ScenarioError(f"scenario: file not found: {path} (nor in {SCENARIO_DIR})")
+
+
+def load_raw(path: str | Path) -> dict[str, Any]:
+    """The raw TOML mapping of a scenario file."""
+    p = resolve_path(path)
+    try:
+        return tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{p}: not valid TOML: {exc}") from None
+
+
+def load(path: str | Path = DEFAULT_SCENARIO, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Loads, overrides and validates a scenario file.
+
+    Args:
+        path: TOML file, or a name in ``scenarios/``.
+        overrides: Dotted field name -> value.
+
+    Returns:
+        The frozen scenario.
+    """
+    raw = load_raw(path)
+    raw.pop("sweep", None)  # a sweep declaration is read by vsc_robot.sweep
+    return from_dict(apply_overrides(raw, overrides or {}))
