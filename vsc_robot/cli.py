@@ -1,0 +1,112 @@
+"""``vsc-robot``: command-line entry point (argument parsing only; the work is elsewhere)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from vsc_robot.errors import DesignError, ScenarioError
+
+FLAG_FIELDS = {"eps": "controller.eps", "mu": "controller.mu", "payload": "plant.payload",
+               "duration": "sim.duration"}
+
+
+def _window(text: str) -> list[float]:
+    try:
+        a, b = (float(x) for x in text.split(","))
+    except ValueError:
+        raise ScenarioError(f"--window {text}: expected A,B in seconds, e.g. 3.5,5") from None
+    return [a, b]
+
+
+def overrides_from_args(args: argparse.Namespace) -> dict:
+    """Scenario overrides from ``--set`` and the shortcut flags (shortcuts win)."""
+    from vsc_robot.scenario import parse_overrides
+
+    ov = parse_overrides(args.set or [])
+    for flag, dotted in FLAG_FIELDS.items():
+        value = getattr(args, flag, None)
+        if value is not None:
+            ov[dotted] = value
+    if getattr(args, "mu", None) is not None:
+        ov["controller.switching"] = "sat"  # mu only acts in the continuous law
+    if getattr(args, "window", None):
+        ov["sim.window"] = _window(args.window)
+    return ov
+
+
+def _add_scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", nargs="?", default=None,
+                   help="scenario TOML file or name in scenarios/ (default: oh1994_two_link)")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE",
+                   help="override any scenario field by dotted name, e.g. --set controller.eps=0.0025")
+
+
+def _print_table(rows: list[dict], cols: list[str]) -> None:
+    widths = {c: max(len(c), *(len(str(r.get(c, ""))) for r in rows)) for c in cols}
+    print("  ".join(c.ljust(widths[c]) for c in cols))
+    for r in rows:
+        print("  ".join(str(r.get(c, "")).ljust(widths[c]) for c in cols))
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from vsc_robot import scenario
+    from vsc_robot.run import run, run_name
+
+    ov = overrides_from_args(args)
+    s = scenario.load(args.scenario or scenario.DEFAULT_SCENARIO, ov)
+    name = run_name(s, ov)
+    res = run(s, args.out, name=name, record=not args.no_recording)
+    if res.status != "ok":
+        print(f"run {name}: FAILED: {res.reason}", file=sys.stderr)
+        return 1
+    m = res.metrics
+    rows = []
+    for i in range(m["n_joints"]):
+        rows.append({"joint": i + 1, **{k: f"{m[k][i]:.4g}" for k in
+                                        ("tracking_error_max", "tracking_error_rms", "peak_velocity",
+                                         "peak_velocity_estimate", "peak_torque", "torque_total_variation_per_s")}})
+    print(f"run {name}: eps={s.controller.eps:g} switching={s.controller.switching}"
+          + (f" mu={s.controller.mu:g}" if s.controller.switching == "sat" else "")
+          + f" payload={s.plant.payload:g} kg, T={s.sim.duration:g} s, window={m['window']}")
+    _print_table(rows, list(rows[0]))
+    rt = m["reaching_time"]
+    print(f"saturated_fraction={m['saturated_fraction']:.4g}  reaching_time="
+          + (f"{rt:.4g} s" if rt is not None else "not reached")
+          + f"  ({res.n_steps} steps in {res.wall_time_s:.2f} s, {res.wall_time_s / res.n_steps * 1e6:.1f} us/step)")
+    print(f"wrote {res.directory}/")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``vsc-robot``."""
+    parser = argparse.ArgumentParser(prog="vsc-robot", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="run one scenario (default: the thesis' two-link example)")
+    _add_scenario_args(p)
+    p.add_argument("--eps", type=float, help="observer epsilon, s (controller.eps)")
+    p.add_argument("--mu", type=float, help="boundary layer width (controller.mu); selects the continuous law")
+    p.add_argument("--payload", type=float, help="true payload, kg (plant.payload)")
+    p.add_argument("--duration", type=float, help="simulated time, s (sim.duration)")
+    p.add_argument("--window", help="ultimate window A,B in s (sim.window)")
+    p.add_argument("--out", default="runs", type=Path, help="output root (default: runs/)")
+    p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
+    p.set_defaults(func=cmd_run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit code (2 for invalid input)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ScenarioError, DesignError) as exc:
+        print(f"vsc-robot: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

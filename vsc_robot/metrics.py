@@ -1,0 +1,99 @@
+"""Trajectory -> metrics (what ``metrics.json`` holds). Pure functions; per-joint lists, SI units."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vsc_robot.scenario import Scenario
+from vsc_robot.trajectory import Trajectory
+
+#: Per-joint metric keys (each a list of n floats), in report order.
+PER_JOINT = ("tracking_error_max", "tracking_error_rms", "peak_velocity", "peak_velocity_estimate", "peak_torque",
+             "torque_total_variation_per_s", "peak_estimation_error_velocity_late")
+
+
+def reaching_time(t: np.ndarray, sigma: np.ndarray, threshold: float) -> float | None:
+    """First time after which every |sigma_i| stays below ``threshold``.
+
+    Args:
+        t: Times, shape (T,), s.
+        sigma: Sliding variables, shape (T, n).
+        threshold: Bound on |sigma_i|.
+
+    Returns:
+        The time in s, or None if the last sample is already outside.
+    """
+    outside = np.any(np.abs(sigma) >= threshold, axis=1)
+    if outside[-1]:
+        return None
+    idx = np.flatnonzero(outside)
+    return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
+
+
+def true_sigma(traj: Trajectory, surface_slope) -> np.ndarray:
+    """sigma_i = m_i e1_i + e2_i on the true state, shape (T, n), rad/s."""
+    return np.asarray(surface_slope, float) * traj.e1 + traj.e2
+
+
+def compute(traj: Trajectory, s: Scenario) -> dict:
+    """The run's metrics.
+
+    Args:
+        traj: The closed-loop trajectory.
+        s: Its scenario (window, thresholds, identification fields).
+
+    Returns:
+        A JSON-serialisable mapping; per-joint values are lists.
+    """
+    a, b = s.window
+    w = (traj.t >= a - 1e-12) & (traj.t <= b + 1e-12)
+    e1 = np.abs(traj.e1[w])
+    duration = float(traj.t[-1] - traj.t[0]) or 1.0
+    dtau = np.abs(np.diff(traj.tau, axis=0)).sum(axis=0) / duration
+    sat_any = traj.sat_a | traj.sat_b
+    late = traj.t >= 10 * s.controller.eps * math.log(1 / min(s.controller.eps, 0.5))
+    est_err = np.abs(traj.e2_hat - traj.e2)[late] if late.any() else np.abs(traj.e2_hat - traj.e2)
+    out = {
+        "name": s.name,
+        "seed": s.seed,
+        "eps": s.controller.eps,
+        "mu": s.controller.mu if s.controller.switching == "sat" else None,
+        "switching": s.controller.switching,
+        "payload": s.plant.payload,
+        "nominal_payload": s.nominal.payload,
+        "duration": s.sim.duration,
+        "control_dt": s.control_dt,
+        "window": [a, b],
+        "n_joints": traj.n_joints,
+        "tracking_error_max": e1.max(axis=0).tolist(),
+        "tracking_error_rms": np.sqrt((e1 ** 2).mean(axis=0)).tolist(),
+        "peak_velocity": np.abs(traj.qd).max(axis=0).tolist(),
+        "peak_velocity_estimate": np.abs(traj.qd_hat).max(axis=0).tolist(),
+        "peak_torque": np.abs(traj.tau).max(axis=0).tolist(),
+        "torque_total_variation_per_s": dtau.tolist(),
+        "peak_estimation_error_velocity_late": est_err.max(axis=0).tolist(),
+        "saturated_fraction": float(sat_any.any(axis=1).mean()),
+        "saturated_fraction_per_joint": sat_any.mean(axis=0).tolist(),
+        "last_saturation_time": float(traj.t[np.flatnonzero(sat_any.any(axis=1))[-1]]) if sat_any.any() else None,
+        "reaching_time": reaching_time(traj.t, true_sigma(traj, s.controller.surface_slope),
+                                       s.sim.sigma_threshold),
+        "reaching_time_estimate": reaching_time(traj.t, traj.sigma_hat, s.sim.sigma_threshold),
+        "final_tracking_error": np.abs(traj.e1[-1]).tolist(),
+    }
+    return out
+
+
+def flatten(metrics: dict) -> dict:
+    """One level: per-joint lists become ``key_1``, ``key_2``, ... (for tables)."""
+    flat = {}
+    for k, v in metrics.items():
+        if isinstance(v, list) and k != "window":
+            for i, x in enumerate(v):
+                flat[f"{k}_{i + 1}"] = x
+        elif k == "window":
+            flat["window_start"], flat["window_end"] = v
+        else:
+            flat[k] = v
+    return flat
