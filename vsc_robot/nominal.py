@@ -72,3 +72,16 @@ class NominalModel:
             return rnea(model, data, q, qd, qdd)
 
         return fd, idyn
+
+    def joint_limits(self) -> np.ndarray:
+        """Joint ranges recorded in the model, shape (n, 2), rad (+-inf where none).
+
+        Information only: the plant does not enforce them (see vsc_robot.arms).
+        """
+        lo = np.array(self.model.lowerPositionLimit, dtype=float)
+        hi = np.array(self.model.upperPositionLimit, dtype=float)
+        big = np.abs(np.stack([lo, hi], axis=1)) > 1e10
+        out = np.stack([lo, hi], axis=1)
+        out[big[:, 0], 0] = -np.inf
+        out[big[:, 1], 1] = np.inf
+        return out
