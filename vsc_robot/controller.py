@@ -21,15 +21,22 @@ makes F0 globally bounded during the observer's peaking (``projection="none"``
 evaluates at the raw estimate).
 
 Implementation: with w = theta_d'' - sat_a - sat_b s(sigma) one has
-u = w - F02 and tau = H0 w + g0 = RNEA(p, 0, w), F01 = ABA(p, v_p, g0(p)),
-F02 = ABA(p, 0, 0): three Pinocchio passes per step and no linear solve. The
-observer's drift is d = -theta_d'' + F0(p) + G0(p) tau = -theta_d'' + F01 + w.
+u = w - F02 and tau = H0 w + g0 = RNEA(p, 0, w); F0 = ABA(p, v_p, 0) and
+F02 = ABA(p, 0, 0), F01 = F0 - F02: three Pinocchio passes per step and no
+linear solve. The observer's drift is d = -theta_d'' + F0(p) + G0(p) tau =
+-theta_d'' + F01 + w. The arithmetic around the Pinocchio calls runs in two
+small numba kernels (``_pre``, ``_post``) over one preallocated workspace:
+per-step Python overhead is what limits a closed loop at 10 kHz. Set
+``NUMBA_DISABLE_JIT=1`` to run them as plain Python.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
+import numba
 import numpy as np
 
 from vsc_robot.nominal import NominalModel
@@ -80,6 +87,107 @@ class Ch4Design:
         return self.rho_const + np.abs(qd[..., j] * qd[..., k]) @ self.rho_quad.T
 
 
+
+# Workspace rows (each of length n). 0-4 are the observer's stacked input z.
+_E1H, _E2H, _E1P, _DP, _E1N = 0, 1, 2, 3, 4
+_SIG0 = 5  # signal rows _SIG0 .. _SIG0 + len(SIGNALS) - 1, in SIGNALS order
+_QP, _VP, _ZERO, _W, _T1, _T2, _FLAG = 16, 17, 18, 19, 20, 21, 22
+_NROWS = 23
+# Parameter rows.
+_M, _BETA, _RHO_C, _SA_LO, _SA_HI, _SB_LO, _SB_HI, _Q0, _C0, _C1, _C2 = range(11)
+# Scalar parameters.
+_OMEGA, _CS, _CZ, _NORM2, _PROJ, _SAT, _MU = range(7)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pre(t, q_meas, ws, par, sc, k_obs):
+    """Path, observer update and projection; leaves the evaluation point in rows _QP, _VP."""
+    n = ws.shape[1]
+    c = math.cos(sc[_OMEGA] * t)
+    s = math.sin(sc[_OMEGA] * t)
+    for i in range(n):
+        th_d = par[_Q0, i] + par[_C0, i] * (1.0 - c)
+        ws[_SIG0, i] = th_d
+        ws[_SIG0 + 1, i] = par[_C1, i] * s
+        ws[_SIG0 + 2, i] = par[_C2, i] * c
+        ws[_E1N, i] = q_meas[i] - th_d
+    if ws[_FLAG, 0] > 0.0:
+        # [e1_hat; e2_hat]+ = K @ z over the five stacked rows (exact FOH/ZOH discretization).
+        for r in range(2 * n):
+            acc = 0.0
+            for row in range(5):
+                for j in range(n):
+                    acc += k_obs[r, row * n + j] * ws[row, j]
+            ws[_T1 + r // n, r % n] = acc
+        for i in range(n):
+            ws[_E1H, i] = ws[_T1, i]
+            ws[_E2H, i] = ws[_T2, i]
+    ws[_FLAG, 0] = 1.0
+    for i in range(n):
+        ws[_E1P, i] = ws[_E1N, i]
+        ws[_SIG0 + 10, i] = ws[_E1N, i]
+    # Evaluation point of the nominal functions: radial projection onto Omega_s.
+    scale1 = 1.0
+    scale2 = 1.0
+    if sc[_PROJ] > 0.0:
+        n1 = 0.0
+        for i in range(n):
+            x = ws[_E1H, i]
+            n1 = n1 + x * x if sc[_NORM2] > 0.0 else max(n1, abs(x))
+        if sc[_NORM2] > 0.0:
+            n1 = math.sqrt(n1)
+        if n1 > sc[_CZ]:
+            scale1 = sc[_CZ] / n1
+        ns = 0.0
+        for i in range(n):
+            x = par[_M, i] * ws[_E1H, i] * scale1 + ws[_E2H, i]
+            ns = ns + x * x if sc[_NORM2] > 0.0 else max(ns, abs(x))
+        if sc[_NORM2] > 0.0:
+            ns = math.sqrt(ns)
+        if ns > sc[_CS]:
+            scale2 = sc[_CS] / ns
+    for i in range(n):
+        p1 = ws[_E1H, i] * scale1
+        p2 = (par[_M, i] * p1 + ws[_E2H, i]) * scale2 - par[_M, i] * p1
+        ws[_QP, i] = ws[_SIG0, i] + p1
+        ws[_VP, i] = ws[_SIG0 + 1, i] + p2
+
+
+@numba.njit(cache=True, nogil=True)
+def _post(ws, par, sc, rho_quad, pair_j, pair_k, f0, f02):
+    """The saturated law; leaves w in row _W, the observer drift in row _DP, signals filled."""
+    n = ws.shape[1]
+    for i in range(n):
+        ws[_T1, i] = ws[_SIG0 + 1, i] + ws[_E2H, i]  # qd_hat
+    for i in range(n):
+        m = par[_M, i]
+        e1h = ws[_E1H, i]
+        e2h = ws[_E2H, i]
+        f01 = f0[i] - f02[i]
+        sigma = m * e1h + e2h
+        a_raw = m * e2h + f01
+        a = min(max(a_raw, par[_SA_LO, i]), par[_SA_HI, i])
+        rho = par[_RHO_C, i]
+        for p in range(pair_j.shape[0]):
+            rho += rho_quad[i, p] * abs(ws[_T1, pair_j[p]] * ws[_T1, pair_k[p]])
+        b_raw = rho + par[_BETA, i]
+        b = min(max(b_raw, par[_SB_LO, i]), par[_SB_HI, i])
+        if sc[_SAT] > 0.0:
+            sw = min(max(sigma / sc[_MU], -1.0), 1.0)
+        else:
+            sw = 1.0 if sigma > 0.0 else (-1.0 if sigma < 0.0 else 0.0)
+        th_dd = ws[_SIG0 + 2, i]
+        w = th_dd - a - b * sw
+        ws[_W, i] = w
+        ws[_DP, i] = -th_dd + f01 + w
+        ws[_SIG0 + 3, i] = e1h
+        ws[_SIG0 + 4, i] = e2h
+        ws[_SIG0 + 5, i] = sigma
+        ws[_SIG0 + 6, i] = w - f02[i]
+        ws[_SIG0 + 8, i] = 1.0 if a != a_raw else 0.0
+        ws[_SIG0 + 9, i] = 1.0 if b != b_raw else 0.0
+
+
 class SlidingModeController:
     """Output-feedback sliding-mode tracking controller (see the module docstring for the law).
 
@@ -109,16 +217,24 @@ class SlidingModeController:
         self.switching = switching
         self.mu = mu
         self._fd, self._id = nominal.fast_calls()
-        self._grav = nominal.gravity
-        self._obs_k = stacked_update_matrix(discretize(eps, alpha1, alpha2, control_dt), n)
-        self._obs_z = np.zeros((5, n))  # rows: e1_hat, e2_hat, e1_prev, d_prev, e1_now
-        self._obs_out = np.zeros(2 * n)
-        self.signals = np.zeros((len(SIGNALS), n))
-        self._pair_j, self._pair_k = np.triu_indices(n)
-        self._zero = np.zeros(n)
-        self._ones = np.ones(n)
-        self._started = False
-        self._inv_norm = np.inf if design.region_norm == "componentwise" else 2
+        self._k_obs = stacked_update_matrix(discretize(eps, alpha1, alpha2, control_dt), n)
+        a, w = path.amplitude, path.omega
+        self._par = np.ascontiguousarray(np.stack([
+            design.surface_slope, design.beta, design.rho_const, design.sat_a_min, design.sat_a_max,
+            design.sat_b_min, design.sat_b_max, path.q0, a, a * w, a * w * w]).astype(float))
+        self._sc = np.array([w, design.projection_cs, design.projection_cz,
+                             1.0 if design.region_norm == "euclidean" else 0.0,
+                             1.0 if design.projection == "radial" else 0.0,
+                             1.0 if switching == "sat" else 0.0, mu])
+        self._rho_quad = np.ascontiguousarray(design.rho_quad, dtype=float).reshape(n, -1)
+        pj, pk = np.triu_indices(n)
+        self._pair_j, self._pair_k = pj.astype(np.int64), pk.astype(np.int64)
+        self._ws = np.zeros((_NROWS, n))
+        ws = self._ws
+        # Row views created once: the hot loop only indexes attributes.
+        self.signals = ws[_SIG0:_SIG0 + len(SIGNALS)]
+        self._q_p, self._v_p, self._zero, self._w = ws[_QP], ws[_VP], ws[_ZERO], ws[_W]
+        self._tau_row = ws[_SIG0 + 7]
 
     def reset(self, e_hat0: np.ndarray) -> None:
         """Sets the observer's initial estimate.
@@ -127,27 +243,9 @@ class SlidingModeController:
             e_hat0: [e1_hat_1, e2_hat_1, e1_hat_2, ...], shape (2n,), rad and rad/s.
         """
         e_hat0 = np.asarray(e_hat0, float).reshape(self.n_joints, 2)
-        self._obs_z[:] = 0.0
-        self._obs_z[0] = e_hat0[:, 0]
-        self._obs_z[1] = e_hat0[:, 1]
-        self.signals[:] = 0.0
-        self._started = False
-
-    def _project(self, e1: np.ndarray, e2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Radial projection of (e1_hat, e2_hat) onto Omega_s."""
-        d = self.design
-        m = d.surface_slope
-        if self._inv_norm == np.inf:
-            n1 = np.max(np.abs(e1))
-        else:
-            n1 = np.sqrt(np.dot(e1, e1))
-        if n1 > d.projection_cz:
-            e1 = e1 * (d.projection_cz / n1)
-        sig = m * e1 + e2
-        ns = np.max(np.abs(sig)) if self._inv_norm == np.inf else np.sqrt(np.dot(sig, sig))
-        if ns > d.projection_cs:
-            return e1, sig * (d.projection_cs / ns) - m * e1
-        return e1, e2
+        self._ws[:] = 0.0
+        self._ws[_E1H] = e_hat0[:, 0]
+        self._ws[_E2H] = e_hat0[:, 1]
 
     def __call__(self, t: float, q_meas: np.ndarray) -> np.ndarray:
         """One control step.
@@ -159,52 +257,12 @@ class SlidingModeController:
         Returns:
             tau, shape (n,), N m (a fresh array).
         """
-        d = self.design
-        sig = self.signals
-        z = self._obs_z
-        self.path.eval_into(t, sig[0:3])
-        th_d, th_d_dot, th_d_ddot = sig[0], sig[1], sig[2]
-        np.subtract(q_meas, th_d, out=z[4])
-        if self._started:
-            np.dot(self._obs_k, z.reshape(-1), out=self._obs_out)
-            z[0:2] = self._obs_out.reshape(2, self.n_joints)
-        self._started = True
-        e1_hat, e2_hat = z[0], z[1]
-        z[2] = z[4]
-        sig[10] = z[4]
-
-        if d.projection == "radial":
-            p1, p2 = self._project(e1_hat, e2_hat)
-        else:
-            p1, p2 = e1_hat, e2_hat
-        q_p = th_d + p1
-        v_p = th_d_dot + p2
-        f02 = self._fd(q_p, self._zero, self._zero).copy()
-        g0 = self._grav(q_p)
-        f01 = self._fd(q_p, v_p, g0)
-
-        m = d.surface_slope
-        sigma = m * e1_hat + e2_hat
-        a_raw = m * e2_hat + f01
-        a = np.clip(a_raw, d.sat_a_min, d.sat_a_max)
-        qd_hat = th_d_dot + e2_hat
-        rho = d.rho_const + d.rho_quad @ np.abs(qd_hat[self._pair_j] * qd_hat[self._pair_k])
-        b_raw = rho + d.beta
-        b = np.clip(b_raw, d.sat_b_min, d.sat_b_max)
-        if self.switching == "sgn":
-            s = np.sign(sigma)
-        else:
-            s = np.clip(sigma / self.mu, -1.0, 1.0)
-        w = th_d_ddot - a - b * s
-        tau = self._id(q_p, self._zero, w)
-        # Observer drift held over the next period: -theta_d'' + F0 + G0 tau = -theta_d'' + F01 + w.
-        np.add(f01, w, out=z[3])
-        z[3] -= th_d_ddot
-        sig[3] = e1_hat
-        sig[4] = e2_hat
-        sig[5] = sigma
-        np.subtract(w, f02, out=sig[6])
-        sig[7] = tau
-        sig[8] = a != a_raw
-        sig[9] = b != b_raw
+        ws = self._ws
+        _pre(t, q_meas, ws, self._par, self._sc, self._k_obs)
+        q_p, zero = self._q_p, self._zero
+        f02 = self._fd(q_p, zero, zero)  # Pinocchio returns a fresh array
+        f0 = self._fd(q_p, self._v_p, zero)
+        _post(ws, self._par, self._sc, self._rho_quad, self._pair_j, self._pair_k, f0, f02)
+        tau = self._id(q_p, zero, self._w)
+        self._tau_row[:] = tau
         return tau

@@ -43,6 +43,10 @@ class Plant:
         self.ctrl[:] = tau
         mujoco.mj_step(self.model, self.data, n_substeps)
 
+    def advance(self, n_substeps: int = 1) -> None:
+        """``n_substeps`` physics steps with the controls already in ``ctrl``."""
+        mujoco.mj_step(self.model, self.data, n_substeps)
+
     def bare_step(self) -> None:
         """One ``mj_step`` with the current controls (benchmark baseline)."""
         mujoco.mj_step(self.model, self.data)

@@ -171,7 +171,8 @@ class SimSpec:
 
     Attributes:
         duration: Simulated time T, s (> 0).
-        window: Ultimate window [a, b] for tracking-error metrics, s; b = 0 means T.
+        window: Ultimate window [a, b] for tracking-error metrics, s; b = 0 means T (and the
+            whole run if T <= a).
         sigma_threshold: |sigma_i| threshold for ``reaching_time``, rad/s (> 0).
         max_abs_velocity: Divergence guard on |qdot|, rad/s (> 0).
     """
@@ -210,8 +211,14 @@ class Scenario:
 
     @property
     def window(self) -> tuple[float, float]:
-        """Ultimate window (a, b), s, with b resolved to the duration."""
+        """Ultimate window (a, b), s, with b = 0 resolved to the duration.
+
+        With b = 0 and a run shorter than a (short test runs), the window is the whole run;
+        metrics.json records the window used.
+        """
         a, b = self.sim.window
+        if not b and a >= self.sim.duration:
+            return 0.0, float(self.sim.duration)
         return float(a), float(b or self.sim.duration)
 
     def to_dict(self) -> dict[str, Any]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Callable
 
+import numba
 import numpy as np
 
 from vsc_robot.errors import SimulationDiverged
@@ -27,6 +28,18 @@ def substeps(control_dt: float, physics_dt: float) -> int:
         raise ValueError(f"controller.control_dt = {control_dt:g} s must be a whole multiple of "
                          f"plant.physics_dt = {physics_dt:g} s")
     return k
+
+
+@numba.njit(cache=True, nogil=True)
+def _record(k, qpos, qvel, signals, tau, ctrl, q_log, qd_log, sig_log):
+    """Copies step k's state and signals into the logs and holds tau on the actuators (one call)."""
+    for i in range(qpos.shape[0]):
+        q_log[k, i] = qpos[i]
+        qd_log[k, i] = qvel[i]
+        ctrl[i] = tau[i]
+    for r in range(signals.shape[0]):
+        for i in range(signals.shape[1]):
+            sig_log[k, r, i] = signals[r, i]
 
 
 def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, duration: float,
@@ -58,25 +71,26 @@ def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, durat
     t = np.arange(n_steps) * control_dt
     q_log = np.empty((n_steps, n))
     qd_log = np.empty((n_steps, n))
-    qm_log = np.empty((n_steps, n))
+    qm_log = q_log if measure is None else np.empty((n_steps, n))
     sig_log = np.empty((n_steps,) + controller.signals.shape)
-    qpos, qvel, signals = plant.qpos, plant.qvel, controller.signals
-    step = plant.step
+    qpos, qvel, ctrl, signals = plant.qpos, plant.qvel, plant.ctrl, controller.signals
+    advance = plant.advance
     for k in range(n_steps):
-        q_log[k] = qpos
-        qd_log[k] = qvel
-        q_meas = qpos if measure is None else measure(k, qpos)
-        qm_log[k] = q_meas
-        tau = controller(t[k], q_meas)
-        sig_log[k] = signals
-        step(tau, n_sub)
+        if measure is None:
+            q_meas = qpos
+        else:
+            q_meas = measure(k, qpos)
+            qm_log[k] = q_meas
+        tau = controller(k * control_dt, q_meas)
+        _record(k, qpos, qvel, signals, tau, ctrl, q_log, qd_log, sig_log)
+        advance(n_sub)
         if k % _CHECK_EVERY == 0:
-            _check(k, t[k], qvel, tau, max_abs_velocity)
+            _check(k, k * control_dt, qvel, tau, max_abs_velocity)
     _check(n_steps - 1, t[-1], qd_log[-1], sig_log[-1, 7], max_abs_velocity)
     if not (np.isfinite(sig_log).all() and np.isfinite(q_log).all()):
         bad = int(np.argmax(~np.isfinite(sig_log).reshape(n_steps, -1).all(axis=1)))
         raise SimulationDiverged(f"non-finite signal at t = {t[bad]:.4f} s")
-    return Trajectory(t=t, q=q_log, qd=qd_log, q_meas=qm_log, theta_d=sig_log[:, 0], theta_d_dot=sig_log[:, 1],
+    return Trajectory(t=t, q=q_log, qd=qd_log, q_meas=qm_log.copy() if measure is None else qm_log, theta_d=sig_log[:, 0], theta_d_dot=sig_log[:, 1],
                       e1_hat=sig_log[:, 3], e2_hat=sig_log[:, 4], sigma_hat=sig_log[:, 5], u=sig_log[:, 6],
                       tau=sig_log[:, 7], sat_a=sig_log[:, 8] > 0.5, sat_b=sig_log[:, 9] > 0.5)
 

@@ -1,0 +1,706 @@
+"""Sweeps: a grid of overrides -> scenarios -> runs (local process pool or Dask) -> one summary table.
+
+A sweep only combines existing pieces: each grid point is a set of dotted-name
+overrides applied to the base scenario through the same validator as ``--set``
+(:func:`vsc_robot.scenario.apply_overrides` + :func:`~vsc_robot.scenario.from_dict`),
+and each scenario runs through :func:`vsc_robot.run.run`.
+
+Declared in a scenario file::
+
+    [sweep]
+    grid = { "plant.payload" = [0.0, 0.6, 1.2], "controller.eps" = "0.02:0.0025:4" }
+    parallel = 2        # worker processes (0 = one per core)
+    name = "my_sweep"   # sweep directory name (default: the scenario's name)
+    record = true       # write each run's recording.rrd
+
+or on the command line: ``vsc-robot sweep SCENARIO --grid plant.payload=0:1.2:7
+--grid controller.eps=0.02,0.01``; ``A:B:K`` means K evenly spaced values from A
+to B inclusive. A command-line grid replaces the file's grid.
+
+Layout of ``OUT/<sweep-name>/``: ``runs/<run-name>/`` (see :mod:`vsc_robot.run`),
+``summary.csv`` (one row per run), ``sweep.json`` (what was swept) and, when
+recording, ``sweep.rrd`` (all runs overlaid, if :mod:`vsc_robot.recording`
+provides ``write_sweep_recording``). Every file is written under a temporary
+name and renamed, so an interrupted sweep leaves no partial result; started
+again with the same command it skips the runs that are complete and valid.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from vsc_robot.errors import ScenarioError
+from vsc_robot.scenario import Scenario, apply_overrides, from_dict, load_raw, parse_value
+
+SWEEP_KEYS = ("grid", "parallel", "name", "record")
+EXECUTORS = ("local", "dask")
+#: Metric columns printed in the terminal summary (summary.csv holds them all).
+PRINT_METRICS = ("tracking_error_max", "tracking_error_rms", "peak_torque", "saturated_fraction", "reaching_time")
+
+
+# --------------------------------------------------------------------------- declaration
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """What to sweep (validated).
+
+    Attributes:
+        grid: (dotted field, values) pairs in sweep order; the runs are their cartesian product,
+            the last field varying fastest.
+        parallel: Worker processes for the local executor (0 = one per core).
+        name: Sweep directory name ("" = the base scenario's name).
+        record: Write each run's ``recording.rrd`` (and the overlay ``sweep.rrd``).
+    """
+
+    grid: tuple[tuple[str, tuple[Any, ...]], ...]
+    parallel: int = 0
+    name: str = ""
+    record: bool = True
+
+
+def linspace_values(a: float, b: float, k: int) -> list[float]:
+    """K evenly spaced values from a to b inclusive, rounded to 12 significant digits.
+
+    The rounding makes ``0:1.2:7`` give 0.2, 0.4, ... rather than 0.19999999999999998,
+    so run names, summary rows and resumed scenarios compare equal.
+    """
+    if k == 1:
+        return [float(a)]
+    return [float(f"{a + (b - a) * i / (k - 1):.12g}") for i in range(k)]
+
+
+def parse_values(text: str, where: str) -> list[Any]:
+    """Values of one grid axis: ``A:B:K`` (K evenly spaced, both ends included) or ``v1,v2,...``.
+
+    Args:
+        text: The spec, e.g. ``"0:1.2:7"`` or ``"0.02,0.01,0.005"``.
+        where: Field name for error messages.
+
+    Returns:
+        The values (numbers, booleans or strings, parsed like ``--set`` values).
+    """
+    text = text.strip()
+    if not text:
+        raise ScenarioError(f"{where}: empty grid; expected A:B:K (K evenly spaced values) or v1,v2,...")
+    if ":" in text:
+        parts = text.split(":")
+        try:
+            if len(parts) != 3:
+                raise ValueError
+            a, b, k_text = float(parts[0]), float(parts[1]), parts[2].strip()
+            k = int(k_text)
+        except ValueError:
+            raise ScenarioError(f"{where}: grid {text!r}: expected A:B:K with numbers A, B and an integer "
+                                f"count K >= 1, e.g. 0:1.2:7") from None
+        if k < 1 or not (math.isfinite(a) and math.isfinite(b)):
+            raise ScenarioError(f"{where}: grid {text!r}: K must be an integer >= 1 and A, B finite")
+        if k == 1 and a != b:
+            raise ScenarioError(f"{where}: grid {text!r}: K = 1 needs A == B (or use a value list)")
+        return linspace_values(a, b, k)
+    values = [parse_value(v.strip()) for v in text.split(",")]
+    if any(isinstance(v, str) and not v for v in values):
+        raise ScenarioError(f"{where}: grid {text!r}: empty value in the list")
+    return values
+
+
+def parse_grid_arg(item: str) -> tuple[str, list[Any]]:
+    """Parses one ``--grid FIELD=SPEC`` argument."""
+    if "=" not in item:
+        raise ScenarioError(f"--grid {item}: expected FIELD=A:B:K or FIELD=v1,v2,..., e.g. plant.payload=0:1.2:7")
+    key, spec = item.split("=", 1)
+    key = key.strip()
+    return key, parse_values(spec, key)
+
+
+def _flatten_grid(table: dict, prefix: str) -> list[tuple[str, Any]]:
+    # TOML turns an unquoted ``plant.payload = [...]`` into nested tables; accept both spellings.
+    out = []
+    for k, v in table.items():
+        dotted = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            out.extend(_flatten_grid(v, dotted))
+        else:
+            out.append((dotted, v))
+    return out
+
+
+def _check_axis(dotted: str, values: Any, where: str) -> tuple[Any, ...]:
+    if isinstance(values, str):
+        values = parse_values(values, where)
+    if not isinstance(values, list):
+        raise ScenarioError(f"{where}: expected a list of values or an \"A:B:K\" string, got {values!r}")
+    if not values:
+        raise ScenarioError(f"{where}: empty list; give at least one value")
+    seen = []
+    for v in values:
+        if v in seen:
+            raise ScenarioError(f"{where}: duplicate value {v!r} (each grid point must be distinct)")
+        seen.append(v)
+    # Unknown field names fail here, naming the field, before anything runs.
+    apply_overrides({}, {dotted: values[0]})
+    return tuple(values)
+
+
+def parse_sweep_table(table: Any) -> SweepSpec:
+    """Validates a ``[sweep]`` table from a scenario file.
+
+    Args:
+        table: The raw mapping (``grid``, ``parallel``, ``name``, ``record``).
+
+    Returns:
+        The spec. Raises ScenarioError naming the offending ``sweep.*`` field.
+    """
+    if not isinstance(table, dict):
+        raise ScenarioError(f"sweep: expected a table, got {table!r}")
+    unknown = sorted(set(table) - set(SWEEP_KEYS))
+    if unknown:
+        raise ScenarioError(f"sweep.{unknown[0]}: unknown key (allowed: {', '.join(SWEEP_KEYS)})")
+    raw_grid = table.get("grid", {})
+    if not isinstance(raw_grid, dict):
+        raise ScenarioError(f"sweep.grid: expected a table of FIELD = [values] or \"A:B:K\", got {raw_grid!r}")
+    grid = tuple((dotted, _check_axis(dotted, v, f"sweep.grid.{dotted}")) for dotted, v in _flatten_grid(raw_grid, ""))
+    parallel = table.get("parallel", 0)
+    if isinstance(parallel, bool) or not isinstance(parallel, int) or parallel < 0:
+        raise ScenarioError(f"sweep.parallel: must be an integer >= 0 (0 = one per core), got {parallel!r}")
+    name = table.get("name", "")
+    if not isinstance(name, str):
+        raise ScenarioError(f"sweep.name: expected a string, got {name!r}")
+    _check_name(name, "sweep.name")
+    record = table.get("record", True)
+    if not isinstance(record, bool):
+        raise ScenarioError(f"sweep.record: expected true/false, got {record!r}")
+    return SweepSpec(grid=grid, parallel=parallel, name=name, record=record)
+
+
+def _check_name(name: str, where: str) -> None:
+    import re
+
+    if name and not re.fullmatch(r"[A-Za-z0-9_.=,+\-]+", name) or name in (".", ".."):
+        raise ScenarioError(f"{where}: must be letters, digits and _.=,+- only (got {name!r})")
+
+
+# --------------------------------------------------------------------------- planning
+
+
+@dataclass(frozen=True)
+class PlannedRun:
+    """One grid point, resolved.
+
+    Attributes:
+        name: Run directory name under ``runs/``.
+        point: Swept field -> value for this run.
+        scenario: The validated scenario (base + ``--set`` overrides + the point).
+    """
+
+    name: str
+    point: dict
+    scenario: Scenario
+
+
+def plan(raw: dict, grid: tuple[tuple[str, tuple[Any, ...]], ...], overrides: dict | None = None) -> list[PlannedRun]:
+    """The cartesian product of ``grid`` as validated scenarios.
+
+    Args:
+        raw: Base scenario mapping (without its ``[sweep]`` table).
+        grid: (dotted field, values) pairs.
+        overrides: Applied to every run (``--set``); may not name a swept field.
+
+    Returns:
+        One planned run per grid point, the last axis varying fastest. Every scenario is
+        validated here, so an invalid grid value fails before any run starts.
+    """
+    from vsc_robot.run import run_name
+
+    overrides = overrides or {}
+    fields_ = [f for f, _ in grid]
+    dup = sorted({f for f in fields_ if fields_.count(f) > 1})
+    if dup:
+        raise ScenarioError(f"{dup[0]}: swept twice; give each field one grid")
+    both = sorted(set(fields_) & set(overrides))
+    if both:
+        raise ScenarioError(f"{both[0]}: both swept (grid) and set (--set); drop one")
+    base = from_dict(apply_overrides(raw, overrides))
+    runs = []
+    for combo in itertools.product(*(vals for _, vals in grid)):
+        point = dict(zip(fields_, combo))
+        try:
+            s = from_dict(apply_overrides(raw, {**overrides, **point}))
+        except ScenarioError as exc:
+            where = ", ".join(f"{k}={v!r}" for k, v in point.items())
+            raise ScenarioError(f"{exc} [grid point {where}]") from None
+        runs.append(PlannedRun(run_name(base, point), point, s))
+    names = [r.name for r in runs]
+    if len(set(names)) != len(names):
+        # run_name keeps only the last part of each dotted name; spell fields out in full when that clashes.
+        runs = [PlannedRun(run_name(base, {k.replace(".", "_"): v for k, v in r.point.items()}), r.point, r.scenario)
+                for r in runs]
+        names = [r.name for r in runs]
+        if len(set(names)) != len(names):
+            clash = next(n for n in names if names.count(n) > 1)
+            raise ScenarioError(f"sweep.grid: two grid points give the same run name {clash!r}; "
+                                "use values that format differently")
+    return runs
+
+
+# --------------------------------------------------------------------------- execution
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """A run as the sweep saw it (picklable, plain fields).
+
+    Attributes:
+        name: Run name.
+        status: ``"ok"`` or ``"failed"``.
+        reason: Failure reason (empty when ok).
+        metrics: metrics.json content (empty when failed).
+        skipped: True if a valid earlier result was reused.
+        wall_time_s: Seconds the run's simulation took (0 if skipped or failed early).
+        total_time_s: Seconds the whole run took in its worker, build and writes included.
+        n_steps: Control steps simulated (0 if skipped or failed).
+    """
+
+    name: str
+    status: str
+    reason: str = ""
+    metrics: dict = field(default_factory=dict)
+    skipped: bool = False
+    wall_time_s: float = 0.0
+    total_time_s: float = 0.0
+    n_steps: int = 0
+
+
+def execute_one(s: Scenario, runs_dir: str, name: str, record: bool) -> Outcome:
+    """Runs one scenario in a worker; any error becomes a failed outcome with its reason.
+
+    Top-level (picklable) so process pools and Dask workers can call it.
+    """
+    from vsc_robot.run import run
+
+    t0 = time.perf_counter()
+    try:
+        res = run(s, runs_dir, name=name, record=record)
+    except Exception as exc:  # a sweep records every failure and carries on with the other runs
+        return Outcome(name, "failed", f"{type(exc).__name__}: {exc}", total_time_s=time.perf_counter() - t0)
+    return Outcome(res.name, res.status, res.reason, res.metrics, False, res.wall_time_s,
+                   time.perf_counter() - t0, res.n_steps)
+
+
+def _warm_worker() -> None:
+    # Import the heavy modules once per worker, not in the first run's timing.
+    import vsc_robot.run  # noqa: F401
+
+
+def completed_metrics(run_dir: Path, s: Scenario, record: bool) -> dict | None:
+    """metrics.json of a complete, valid earlier run of ``s`` in ``run_dir``, else None.
+
+    Valid means: metrics.json parses to a mapping, scenario.json equals ``s``, and (when
+    recording) recording.rrd exists.
+    """
+    try:
+        m = json.loads((run_dir / "metrics.json").read_text())
+        stored = json.loads((run_dir / "scenario.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(m, dict) or stored != json.loads(json.dumps(s.to_dict())):
+        return None
+    if record and not (run_dir / "recording.rrd").is_file():
+        return None
+    return m
+
+
+def _remove_stale_tmp(runs_dir: Path) -> None:
+    # run() writes into runs/.<name>.tmp-<pid> and renames; a killed sweep leaves these behind.
+    if runs_dir.is_dir():
+        for p in runs_dir.glob(".*.tmp-*"):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+class _Progress:
+    """``runs done / total`` with ETA on stderr (tqdm when installed and stderr is a terminal)."""
+
+    def __init__(self, name: str, total: int, skipped: int, enabled: bool):
+        self.name, self.total, self.done, self.failed = name, total, skipped, 0
+        self.skipped = skipped
+        self.enabled = enabled
+        self.t0 = time.perf_counter()
+        self.bar = None
+        if enabled and sys.stderr.isatty():
+            try:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=total, initial=skipped, desc=f"sweep {name}", unit="run", file=sys.stderr)
+            except ImportError:
+                pass
+        if enabled and self.bar is None:
+            print(f"sweep {name}: {total} runs, {skipped} already complete", file=sys.stderr, flush=True)
+
+    def update(self, o: Outcome) -> None:
+        self.done += 1
+        self.failed += o.status != "ok"
+        if not self.enabled:
+            return
+        if self.bar is not None:
+            self.bar.set_postfix(failed=self.failed)
+            self.bar.update(1)
+            return
+        elapsed = time.perf_counter() - self.t0
+        executed = self.done - self.skipped
+        eta = elapsed / executed * (self.total - self.done) if executed else float("nan")
+        tail = "" if o.status == "ok" else f"  FAILED: {o.reason}"
+        print(f"[{self.done}/{self.total}] {o.name} {o.status}  elapsed {elapsed:.1f} s, ETA {eta:.1f} s{tail}",
+              file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _local_map(tasks: list[PlannedRun], runs_dir: Path, record: bool, workers: int,
+               on_done: Callable[[Outcome], None]) -> None:
+    if workers == 1:
+        for t in tasks:  # in-process: no pool start-up for one worker
+            on_done(execute_one(t.scenario, str(runs_dir), t.name, record))
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    # fork is unsafe once MuJoCo/rerun threads exist in the parent; forkserver forks workers from a
+    # clean server that has the imports preloaded, so each worker starts fast and is reused for many runs.
+    method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    ctx = mp.get_context(method)
+    if method == "forkserver":
+        ctx.set_forkserver_preload(["vsc_robot.run"])
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_warm_worker)
+    try:
+        futures = {pool.submit(execute_one, t.scenario, str(runs_dir), t.name, record): t for t in tasks}
+        for fut in as_completed(futures):
+            t = futures[fut]
+            try:
+                o = fut.result()
+            except BrokenProcessPool as exc:
+                o = Outcome(t.name, "failed", f"worker process died: {exc}")
+            on_done(o)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _dask_map(tasks: list[PlannedRun], runs_dir: Path, record: bool, scheduler: str,
+              on_done: Callable[[Outcome], None]) -> None:
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise ScenarioError("--executor dask: needs dask.distributed (pip install 'vsc-robot[dask]')") from None
+    # Workers write into runs_dir themselves: it must be on a file system they all share.
+    with Client(scheduler, set_as_default=False) as client:
+        futures = {client.submit(execute_one, t.scenario, str(runs_dir.resolve()), t.name, record,
+                                 key=f"vsc-run-{runs_dir.parent.name}-{t.name}-{time.time_ns()}", pure=False): t
+                   for t in tasks}
+        try:
+            for fut in as_completed(list(futures)):
+                t = futures[fut]
+                try:
+                    o = fut.result()
+                except Exception as exc:  # a lost worker or cancelled task: record, continue
+                    o = Outcome(t.name, "failed", f"dask: {type(exc).__name__}: {exc}")
+                on_done(o)
+        except BaseException:
+            client.cancel(list(futures))
+            raise
+
+
+# --------------------------------------------------------------------------- results
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """What a sweep produced.
+
+    Attributes:
+        name: Sweep name.
+        directory: ``OUT/<sweep-name>``.
+        fields: Swept dotted fields, in grid order.
+        rows: Summary rows (as in summary.csv), in grid order.
+        outcomes: One per run, in grid order.
+        n_executed: Runs executed by this call.
+        n_skipped: Runs reused from an earlier, interrupted call.
+        wall_time_s: Wall-clock seconds of the whole sweep.
+    """
+
+    name: str
+    directory: Path
+    fields: tuple[str, ...]
+    rows: list[dict]
+    outcomes: list[Outcome]
+    n_executed: int
+    n_skipped: int
+    wall_time_s: float
+
+    @property
+    def n_failed(self) -> int:
+        """Runs whose status is not ok."""
+        return sum(o.status != "ok" for o in self.outcomes)
+
+    @property
+    def n_steps(self) -> int:
+        """Control steps simulated by this call, over all runs."""
+        return sum(o.n_steps for o in self.outcomes)
+
+
+def _cell(v: Any) -> Any:
+    if isinstance(v, (list, tuple, dict)):
+        return json.dumps(v)
+    return "" if v is None else v
+
+
+def summary_rows(planned: list[PlannedRun], outcomes: list[Outcome]) -> tuple[list[str], list[dict]]:
+    """Columns and rows of the summary: run, swept values, status, reason, flattened metrics."""
+    from vsc_robot.metrics import flatten
+
+    swept = list(planned[0].point) if planned else []
+    metric_cols: list[str] = []
+    rows = []
+    for p, o in zip(planned, outcomes):
+        flat = flatten(o.metrics) if o.metrics else {}
+        for k in flat:
+            if k not in metric_cols and k not in swept:
+                metric_cols.append(k)
+        rows.append({"run": p.name, **{k: _cell(v) for k, v in p.point.items()}, "status": o.status,
+                     "reason": o.reason, **{k: _cell(v) for k, v in flat.items() if k not in swept}})
+    return ["run", *swept, "status", "reason", *metric_cols], rows
+
+
+def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_summary_csv(path: Path, columns: list[str], rows: list[dict]) -> None:
+    """Writes the summary atomically (temporary name, then rename)."""
+    def write(tmp: Path) -> None:
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=columns, restval="")
+            w.writeheader()
+            w.writerows(rows)
+
+    _atomic_write(path, write)
+
+
+def read_summary_csv(path: str | Path) -> list[dict]:
+    """The rows of a summary.csv (all values as strings)."""
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def format_table(rows: list[dict], fields: list[str], wide: bool = False) -> str:
+    """The terminal summary: swept values, status, key metrics (all metrics if ``wide``), reason."""
+    if not rows:
+        return "(no runs)"
+    all_cols = list(dict.fromkeys(k for r in rows for k in r))
+    if wide:
+        cols = [c for c in all_cols if c != "reason"]
+    else:
+        keep = [c for c in all_cols if any(c == m or (c.startswith(m + "_") and c[len(m) + 1:].isdigit())
+                                           for m in PRINT_METRICS)]
+        cols = ["run", *fields, "status", *keep]
+    cols.append("reason")
+
+    def fmt(v: Any) -> str:
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+    cells = [[fmt(r.get(c, "")) for c in cols] for r in rows]
+    widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(cols)]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(cols, widths)).rstrip()]
+    lines += ["  ".join(x.ljust(w) for x, w in zip(row, widths)).rstrip() for row in cells]
+    return "\n".join(lines)
+
+
+def _write_overlay(sweep_dir: Path, planned: list[PlannedRun], outcomes: list[Outcome]) -> Path | None:
+    """sweep.rrd with every ok run overlaid, if the recording module provides it."""
+    try:
+        from vsc_robot import recording
+    except ImportError:
+        return None
+    writer = getattr(recording, "write_sweep_recording", None)
+    if writer is None:
+        return None
+    from vsc_robot.trajectory import Trajectory
+
+    runs = []
+    for p, o in zip(planned, outcomes):
+        npz = sweep_dir / "runs" / p.name / "trajectory.npz"
+        if o.status == "ok" and npz.is_file():
+            label = ",".join(f"{k.split('.')[-1]}={v:g}" if isinstance(v, float) else f"{k.split('.')[-1]}={v}"
+                             for k, v in p.point.items()) or p.name
+            runs.append((label, Trajectory.load(npz), o.metrics))
+    if not runs:
+        return None
+    path = sweep_dir / "sweep.rrd"
+    tmp = sweep_dir / f".sweep.tmp-{os.getpid()}.rrd"
+    try:
+        writer(tmp, runs)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+# --------------------------------------------------------------------------- entry points
+
+
+def sweep(scenario_path: str | Path, *, grid: list[tuple[str, list[Any]]] | None = None,
+          overrides: dict | None = None, out_root: str | Path = "runs", name: str | None = None,
+          parallel: int | None = None, executor: str = "local", scheduler: str | None = None,
+          record: bool | None = None, progress: bool = True) -> SweepResult:
+    """Runs a sweep (resuming an interrupted one) and writes its summary.
+
+    Args:
+        scenario_path: Base scenario file (or name in ``scenarios/``); its ``[sweep]`` table
+            gives the defaults of ``grid``, ``parallel``, ``name`` and ``record``.
+        grid: (dotted field, values) pairs; replaces the file's grid when given.
+        overrides: Dotted field -> value applied to every run (``--set``).
+        out_root: Output root; the sweep goes to ``out_root/<name>/``.
+        name: Sweep name (default: ``[sweep].name`` or the base scenario's name).
+        parallel: Local worker processes (0 = one per core; 1 = in this process).
+        executor: ``"local"`` (process pool) or ``"dask"`` (needs ``scheduler``).
+        scheduler: Dask scheduler address, e.g. ``tcp://10.0.0.5:8786``.
+        record: Write recordings (default: ``[sweep].record``, else True).
+        progress: Print progress on stderr.
+
+    Returns:
+        The result, rows in grid order. Raises ScenarioError for an invalid sweep or grid
+        point (before any run starts); failing runs are recorded, not raised.
+    """
+    t0 = time.perf_counter()
+    raw = load_raw(scenario_path)
+    spec = parse_sweep_table(raw.pop("sweep", {}))
+    if grid is not None:
+        spec_grid = tuple((f, _check_axis(f, list(v), f"--grid {f}")) for f, v in grid)
+    else:
+        spec_grid = spec.grid
+    if not spec_grid:
+        raise ScenarioError("sweep.grid: nothing to sweep; add a [sweep] grid to the scenario or pass "
+                            "--grid FIELD=A:B:K")
+    if executor not in EXECUTORS:
+        raise ScenarioError(f"--executor: must be one of {', '.join(EXECUTORS)} (got {executor!r})")
+    if executor == "dask" and not scheduler:
+        raise ScenarioError("--scheduler: required with --executor dask (address of a Dask scheduler, "
+                            "e.g. tcp://127.0.0.1:8786)")
+    parallel = spec.parallel if parallel is None else parallel
+    if isinstance(parallel, bool) or not isinstance(parallel, int) or parallel < 0:
+        raise ScenarioError(f"--parallel: must be an integer >= 0 (0 = one per core), got {parallel!r}")
+    record = spec.record if record is None else record
+    planned = plan(raw, spec_grid, overrides)
+    sweep_name = name or spec.name or planned[0].scenario.name
+    _check_name(sweep_name, "--name")
+
+    sweep_dir = Path(out_root) / sweep_name
+    runs_dir = sweep_dir / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    _remove_stale_tmp(runs_dir)
+    sweep_json = {"name": sweep_name, "base": str(scenario_path), "grid": {f: list(v) for f, v in spec_grid},
+                  "overrides": overrides or {}, "record": record, "runs": [p.name for p in planned]}
+    _atomic_write(sweep_dir / "sweep.json", lambda p: p.write_text(json.dumps(sweep_json, indent=2, default=str)))
+
+    outcomes: dict[str, Outcome] = {}
+    todo = []
+    for p in planned:
+        m = completed_metrics(runs_dir / p.name, p.scenario, record)
+        if m is None:
+            todo.append(p)
+        else:
+            outcomes[p.name] = Outcome(p.name, "ok", "", m, skipped=True)
+    bar = _Progress(sweep_name, len(planned), len(outcomes), progress)
+
+    def on_done(o: Outcome) -> None:
+        outcomes[o.name] = o
+        bar.update(o)
+
+    try:
+        if todo:
+            if executor == "dask":
+                _dask_map(todo, runs_dir, record, scheduler, on_done)
+            else:
+                workers = parallel or len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
+                    else parallel or os.cpu_count() or 1
+                _local_map(todo, runs_dir, record, min(workers, len(todo)), on_done)
+    except KeyboardInterrupt:
+        bar.close()
+        print(f"sweep {sweep_name}: interrupted; run the same command again to resume", file=sys.stderr)
+        raise
+    bar.close()
+
+    ordered = [outcomes[p.name] for p in planned]
+    columns, rows = summary_rows(planned, ordered)
+    write_summary_csv(sweep_dir / "summary.csv", columns, rows)
+    if record:
+        _write_overlay(sweep_dir, planned, ordered)
+    return SweepResult(sweep_name, sweep_dir, tuple(f for f, _ in spec_grid), rows, ordered, len(todo),
+                       len(planned) - len(todo), time.perf_counter() - t0)
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Handler of ``vsc-robot sweep``; returns 0 if every run is ok, 1 if some failed."""
+    from vsc_robot import scenario
+    from vsc_robot.cli import overrides_from_args
+
+    grid = [parse_grid_arg(g) for g in args.grid] if args.grid else None
+    res = sweep(args.scenario or scenario.DEFAULT_SCENARIO, grid=grid, overrides=overrides_from_args(args),
+                out_root=args.out, name=args.name, parallel=args.parallel, executor=args.executor,
+                scheduler=args.scheduler, record=False if args.no_recording else None,
+                progress=not args.quiet)
+    print(format_table(res.rows, list(res.fields), wide=args.wide))
+    steps = res.n_steps
+    rate = f", {steps / res.wall_time_s:.3g} steps/s" if steps else ""
+    print(f"sweep {res.name}: {len(res.outcomes)} runs ({res.n_executed} executed, {res.n_skipped} reused), "
+          f"{res.n_failed} failed, {res.wall_time_s:.1f} s{rate}")
+    print(f"wrote {res.directory}/summary.csv" + (f" and {res.directory}/sweep.rrd"
+                                                  if (res.directory / "sweep.rrd").exists() else ""))
+    return 1 if res.n_failed else 0
+
+
+def register_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Adds the ``sweep`` subcommand (parser and handler) to ``vsc-robot``'s subparsers."""
+    from vsc_robot.cli import _add_scenario_args
+
+    p = subparsers.add_parser("sweep", help="run a grid of scenarios in parallel and tabulate them")
+    _add_scenario_args(p)
+    p.add_argument("--grid", action="append", metavar="FIELD=SPEC",
+                   help="swept field: A:B:K (K evenly spaced values, both ends) or v1,v2,...; repeat for a "
+                        "cartesian product; replaces the file's [sweep] grid, e.g. --grid plant.payload=0:1.2:7")
+    p.add_argument("--duration", type=float, help="simulated time of every run, s (sim.duration)")
+    p.add_argument("--window", help="ultimate window A,B in s (sim.window)")
+    p.add_argument("--out", default="runs", type=Path, help="output root (default: runs/); the sweep goes to "
+                                                             "OUT/<name>/")
+    p.add_argument("--name", help="sweep directory name (default: [sweep].name or the scenario's name)")
+    p.add_argument("--parallel", type=int, help="local worker processes (default: [sweep].parallel or one per "
+                                                "core; 1 = no pool)")
+    p.add_argument("--executor", choices=EXECUTORS, default="local",
+                   help="local process pool (default) or a Dask cluster (needs --scheduler)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://10.0.0.5:8786")
+    p.add_argument("--no-recording", action="store_true", help="skip recording.rrd and sweep.rrd")
+    p.add_argument("--wide", action="store_true", help="print every metric column (summary.csv always has them)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=cmd_sweep)
+    return p
