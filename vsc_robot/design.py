@@ -1,0 +1,639 @@
+"""Design synthesis for the Chapter 4 law: N, the M-matrix test, rho, k_s, beta, saturation levels.
+
+Pure functions: nominal model + payload range + region of interest + desired
+path in, a :class:`Design` out. No simulation. Sampling is seeded (scenario
+seed), so the same scenario gives the same design.
+
+Quantities (spec "Design quantities"; thesis numbering):
+
+* N (Assumption 4.1): N_ij >= max |[H^-1(q; m) H(q; m_nom) - I]_ij| over
+  configurations q (the joint ranges, or all angles where unlimited) and
+  payloads m in [m_min, m_max]: seeded samples on a payload grid, then a local
+  search from the worst sample of every entry, then a relative margin.
+  I - N must be an M-matrix (leading principal minors > 0; its off-diagonals
+  are <= 0 by construction), else :class:`~vsc_robot.errors.DesignError`,
+  which reports the largest payload range around the nominal for which it holds.
+* rho_i = c_i + sum_{j<=k} a_ijk |qd_j qd_k| bounds |F_i - F0_i|. F is
+  quadratic in qd at fixed q: F(q, qd) = -H^-1 g - H^-1 Q(q)[qd, qd], so with
+  D_g = F(q, 0) - F0(q, 0) and D_jk the coefficient of qd_j qd_k in the
+  difference, |F_i - F0_i| <= |D_g,i| + sum |D_i,jk| |qd_j qd_k| at every
+  velocity. c_i and a_ijk are the maxima of those coefficients over q in the
+  region around the path (theta_d(t) + e1) and the payload grid, times
+  (1 + margin); fresh random samples (random payloads, not on the grid) then
+  check the bound and the worst ratio |F_i - F0_i| / rho_i is reported.
+* k_s (4.17): max over Omega_r x Theta_D of |theta_d''_i - m_i e2_i - F0_i| + rho_i
+  (the worst sign of rho sgn(sigma)), times (1 + margin).
+* beta (4.18): (I - N)^-1 (N k_s + gamma); the default gamma solves (I - N) gamma = 1.
+* Sa_min/max: extremes of m_i e2_i + F01_i, Sb_min/max: of rho_i + beta_i, over
+  Omega_r x Theta_D (samples + local search), each widened by margin * |level|.
+
+Omega_r = {e : |sigma| <= c_s, |e1| <= c_z} in the max-norm ("componentwise")
+or the Euclidean norm, sigma = m e1 + e2 (spec: V(e1) = sum e1_i^2).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from vsc_robot.errors import DesignError
+from vsc_robot.nominal import NominalModel
+from vsc_robot.paths import CosinePath
+
+
+@dataclass(frozen=True)
+class DesignOptions:
+    """Sampling effort and safety margin of the synthesis.
+
+    Attributes:
+        n_config_samples: Configurations sampled for N.
+        n_region_samples: (t, e) samples of Omega_r x Theta_D for k_s and the saturation levels.
+        n_rho_samples: Configurations (around the path) sampled for the rho coefficients.
+        n_payloads: Payload grid size on [m_min, m_max] (endpoints included).
+        n_check_samples: Fresh samples checking rho (random payloads).
+        n_check_payloads: Distinct random payloads among the check samples.
+        refine_iters: Local-search iterations from each quantity's worst sample (0: none).
+        margin: Relative safety margin on N, rho, k_s and the saturation levels (>= 0).
+        config_domain: ``"limits"`` (N over all configurations in the joint ranges) or
+            ``"region"`` (over theta_d(t) + e1, e in Omega_r).
+    """
+
+    n_config_samples: int = 600
+    n_region_samples: int = 3000
+    n_rho_samples: int = 400
+    n_payloads: int = 5
+    n_check_samples: int = 1000
+    n_check_payloads: int = 8
+    refine_iters: int = 60
+    margin: float = 0.05
+    config_domain: str = "limits"
+
+
+@dataclass(frozen=True)
+class Region:
+    """Omega_r and the surface slopes.
+
+    Attributes:
+        cs: Bound on sigma.
+        cz: Bound on e1, rad.
+        norm: ``"componentwise"`` or ``"euclidean"``.
+        slope: m_i, shape (n,), 1/s.
+    """
+
+    cs: float
+    cz: float
+    norm: str
+    slope: np.ndarray
+
+
+@dataclass(frozen=True)
+class Design:
+    """A synthesized Chapter 4 design (per joint unless stated).
+
+    Attributes:
+        N: Assumption 4.1 bound (margin included), shape (n, n).
+        k_s: (4.17) bound, shape (n,).
+        gamma: gamma of (4.18), shape (n,).
+        beta: (4.18), shape (n,).
+        rho_const: c_i, shape (n,).
+        rho_quad: a_ijk, shape (n, n(n+1)/2), pairs j <= k row-major (np.triu_indices).
+        sat_a_min: Sa_min, shape (n,).
+        sat_a_max: Sa_max, shape (n,).
+        sat_b_min: Sb_min, shape (n,).
+        sat_b_max: Sb_max, shape (n,).
+        region: Omega_r used.
+        payload_nominal: m_nom, kg.
+        payload_range: (m_min, m_max), kg.
+        minors: Leading principal minors of I - N, shape (n,).
+        rho_worst_ratio: max |F_i - F0_i| / rho_i on fresh samples, shape (n,) (<= 1: rho bounds).
+        margin: Relative margin applied.
+        raw: The same quantities before the margin (for comparison with the thesis), as arrays.
+        seconds: Wall time of the synthesis, s.
+        options: Sampling options used.
+    """
+
+    N: np.ndarray
+    k_s: np.ndarray
+    gamma: np.ndarray
+    beta: np.ndarray
+    rho_const: np.ndarray
+    rho_quad: np.ndarray
+    sat_a_min: np.ndarray
+    sat_a_max: np.ndarray
+    sat_b_min: np.ndarray
+    sat_b_max: np.ndarray
+    region: Region
+    payload_nominal: float
+    payload_range: tuple[float, float]
+    minors: np.ndarray
+    rho_worst_ratio: np.ndarray
+    margin: float
+    raw: dict[str, np.ndarray] = field(default_factory=dict)
+    seconds: float = 0.0
+    options: DesignOptions = field(default_factory=DesignOptions)
+
+    def rho(self, qd: np.ndarray) -> np.ndarray:
+        """rho_i(qd) for velocities of shape (..., n)."""
+        j, k = np.triu_indices(qd.shape[-1])
+        return self.rho_const + np.abs(qd[..., j] * qd[..., k]) @ self.rho_quad.T
+
+
+ModelAt = Callable[[float], NominalModel]
+
+
+# ----------------------------------------------------------------------------- M-matrix
+
+
+def leading_minors(a: np.ndarray) -> np.ndarray:
+    """Leading principal minors det(a[:k, :k]), k = 1..n."""
+    return np.array([np.linalg.det(a[:k, :k]) for k in range(1, len(a) + 1)])
+
+
+def is_m_matrix(a: np.ndarray) -> bool:
+    """True if ``a`` has off-diagonals <= 0 and all leading principal minors > 0 (a nonsingular M-matrix)."""
+    off = a - np.diag(np.diag(a))
+    return bool(np.all(off <= 0) and np.all(leading_minors(a) > 0))
+
+
+# ----------------------------------------------------------------------------- sampling helpers
+
+
+def _config_box(nominal: NominalModel) -> tuple[np.ndarray, np.ndarray]:
+    """Sampling box for configurations: the joint range, or one period (2 pi) where wider or unlimited."""
+    lim = nominal.joint_limits()
+    lo, hi = lim[:, 0].copy(), lim[:, 1].copy()
+    wide = ~np.isfinite(lo) | ~np.isfinite(hi) | (hi - lo > 2 * math.pi)
+    lo[wide], hi[wide] = -math.pi, math.pi  # the dynamics are 2 pi-periodic in every hinge angle
+    return lo, hi
+
+
+def _project_region(e1: np.ndarray, sig: np.ndarray, reg: Region) -> tuple[np.ndarray, np.ndarray]:
+    if reg.norm == "componentwise":
+        return np.clip(e1, -reg.cz, reg.cz), np.clip(sig, -reg.cs, reg.cs)
+    n1 = np.linalg.norm(e1, axis=-1, keepdims=True)
+    ns = np.linalg.norm(sig, axis=-1, keepdims=True)
+    return (e1 * np.minimum(1.0, reg.cz / np.maximum(n1, 1e-300)),
+            sig * np.minimum(1.0, reg.cs / np.maximum(ns, 1e-300)))
+
+
+def _sample_ball(rng: np.random.Generator, count: int, n: int, radius: float, norm: str) -> np.ndarray:
+    """Samples of {|x| <= radius}, half of them on the boundary (where extremes of smooth functions lie)."""
+    if norm == "componentwise":
+        x = rng.uniform(-1.0, 1.0, (count, n))
+        edge = rng.random((count, n)) < 0.5  # each component on a face with probability 1/2
+        x[edge] = np.sign(x[edge])
+        return radius * x
+    on_edge = rng.random(count) < 0.5
+    d = rng.standard_normal((count, n))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    r = np.where(on_edge, 1.0, rng.random(count) ** (1.0 / n))
+    return radius * d * r[:, None]
+
+
+def _sample_region(rng: np.random.Generator, count: int, path: CosinePath, reg: Region) -> np.ndarray:
+    """Rows x = [t, e1 (n), sigma (n)] of Omega_r x Theta_D over one period of the path."""
+    n = path.n_joints
+    t = rng.uniform(0.0, 2 * math.pi / path.omega, count)
+    e1 = _sample_ball(rng, count, n, reg.cz, reg.norm)
+    sig = _sample_ball(rng, count, n, reg.cs, reg.norm)
+    return np.column_stack([t, e1, sig])
+
+
+def _region_state(x: np.ndarray, path: CosinePath, reg: Region):
+    """(q, qd, e2, theta_d'') of region rows x = [t, e1, sigma]."""
+    n = path.n_joints
+    t, e1, sig = x[..., 0], x[..., 1:1 + n], x[..., 1 + n:]
+    e1, sig = _project_region(e1, sig, reg)
+    e2 = sig - reg.slope * e1
+    th, thd, thdd = path(t)
+    return th + e1, thd + e2, e2, thdd
+
+
+def _hill_climb(f: Callable[[np.ndarray], float], x0: np.ndarray, project: Callable[[np.ndarray], np.ndarray],
+                step0: np.ndarray, iters: int, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """Maximizes f from x0 by random-direction steps with step adaptation (deterministic given rng)."""
+    x = project(x0)
+    fx = f(x)
+    step = step0.copy()
+    for _ in range(iters):
+        cand = project(x + step * rng.standard_normal(len(x)))
+        fc = f(cand)
+        if fc > fx:
+            x, fx = cand, fc
+            step = np.minimum(step * 1.5, 4 * step0)
+        else:
+            step *= 0.85
+    return x, fx
+
+
+# ----------------------------------------------------------------------------- N
+
+
+def _n_entries(model_m: NominalModel, nominal: NominalModel, q: np.ndarray) -> np.ndarray:
+    """|H^-1(q; m) H(q; m_nom) - I|, shape (n, n)."""
+    h = model_m.mass_matrix(q)
+    h0 = nominal.mass_matrix(q)
+    return np.abs(np.linalg.solve(h, h0) - np.eye(len(q)))
+
+
+def _n_bound(model_at: ModelAt, nominal: NominalModel, payloads: np.ndarray, qs: np.ndarray,
+             refine_iters: int, box: tuple[np.ndarray, np.ndarray], rng: np.random.Generator) -> np.ndarray:
+    """max over samples (and a local search from each entry's worst sample) of |H^-1 H0 - I|."""
+    n = qs.shape[1]
+    h0 = np.array([nominal.mass_matrix(q) for q in qs])
+    best = np.zeros((n, n))
+    arg = np.zeros((n, n, 2), dtype=int)  # (sample, payload index) of each entry's maximum
+    for pi, m in enumerate(payloads):
+        model = model_at(float(m))
+        h = np.array([model.mass_matrix(q) for q in qs])
+        e = np.abs(np.linalg.solve(h, h0) - np.eye(n))
+        k = np.argmax(e, axis=0)
+        val = np.take_along_axis(e, k[None], axis=0)[0]
+        better = val > best
+        best = np.where(better, val, best)
+        arg[better] = np.stack([k[better], np.full(int(better.sum()), pi)], axis=1)
+    if refine_iters:
+        lo, hi = box
+        step0 = 0.1 * (hi - lo)
+        for i in range(n):
+            for j in range(n):
+                if best[i, j] <= 0:
+                    continue
+                model = model_at(float(payloads[arg[i, j, 1]]))
+                _, v = _hill_climb(lambda q, i=i, j=j: _n_entries(model, nominal, q)[i, j], qs[arg[i, j, 0]],
+                                   lambda q: np.clip(q, lo, hi), step0, refine_iters, rng)
+                best[i, j] = max(best[i, j], v)
+    return best
+
+
+def _scaled_range(lam: float, m_nom: float, m_min: float, m_max: float) -> tuple[float, float]:
+    return m_nom - lam * (m_nom - m_min), m_nom + lam * (m_max - m_nom)
+
+
+def feasible_payload_range(model_at: ModelAt, nominal: NominalModel, m_nom: float, m_min: float, m_max: float,
+                           qs: np.ndarray, n_payloads: int, margin: float) -> tuple[float, float]:
+    """Largest range [m_nom - l (m_nom - m_min), m_nom + l (m_max - m_nom)], l in [0, 1], with I - N an M-matrix.
+
+    Bisection on l (12 steps) using the sampled N (no local search) with the margin.
+    """
+    def ok(lam: float) -> bool:
+        lo, hi = _scaled_range(lam, m_nom, m_min, m_max)
+        pay = np.unique(np.linspace(lo, hi, n_payloads))
+        nb = _n_bound(model_at, nominal, pay, qs, 0, (qs.min(0), qs.max(0)), np.random.default_rng(0))
+        return is_m_matrix(np.eye(len(nb)) - nb * (1 + margin))
+
+    a, b = 0.0, 1.0
+    for _ in range(12):
+        mid = 0.5 * (a + b)
+        a, b = (mid, b) if ok(mid) else (a, mid)
+    return _scaled_range(a, m_nom, m_min, m_max)
+
+
+# ----------------------------------------------------------------------------- rho
+
+
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.triu_indices(n)
+
+
+def _drift_coefficients(model: NominalModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """F(q, qd) = f_g + A @ [qd_j qd_k]_{j<=k}: returns (f_g (n,), A (n, n(n+1)/2))."""
+    n = len(q)
+    jj, kk = _pairs(n)
+    g = model.gravity(q)
+    eye = np.eye(n)
+    quad_diag = np.array([model.bias(q, eye[j]) - g for j in range(n)])  # Q(e_j), rows j
+    cols = np.empty((len(jj), n))
+    for p, (j, k) in enumerate(zip(jj, kk)):
+        cols[p] = quad_diag[j] if j == k else model.bias(q, eye[j] + eye[k]) - g - quad_diag[j] - quad_diag[k]
+    h = model.mass_matrix(q)
+    sol = np.linalg.solve(h, np.column_stack([g, cols.T]))
+    return -sol[:, 0], -sol[:, 1:]
+
+
+def _rho_coefficients(model_at: ModelAt, nominal: NominalModel, payloads: np.ndarray,
+                      qs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(c, a): maxima of |D_g| and |D_jk| over configurations qs and the payload grid."""
+    n = qs.shape[1]
+    c = np.zeros(n)
+    a = np.zeros((n, n * (n + 1) // 2))
+    nominal_coef = [_drift_coefficients(nominal, q) for q in qs]
+    for m in payloads:
+        model = model_at(float(m))
+        for q, (fg0, a0) in zip(qs, nominal_coef):
+            fg, am = _drift_coefficients(model, q)
+            c = np.maximum(c, np.abs(fg - fg0))
+            a = np.maximum(a, np.abs(am - a0))
+    return c, a
+
+
+def rho_check(model_at: ModelAt, nominal: NominalModel, path: CosinePath, reg: Region, rho_const: np.ndarray,
+              rho_quad: np.ndarray, m_min: float, m_max: float, n_samples: int, n_payloads: int,
+              rng: np.random.Generator) -> np.ndarray:
+    """Worst ratio |F_i - F0_i| / rho_i on fresh samples of Omega_r x Theta_D x [m_min, m_max], shape (n,).
+
+    The payloads are drawn at random (not the design's grid); F is the drift
+    (forward dynamics with zero torque) of a model built at that payload.
+    """
+    n = path.n_joints
+    jj, kk = _pairs(n)
+    worst = np.zeros(n)
+    pay = rng.uniform(m_min, m_max, n_payloads)
+    per = max(1, n_samples // n_payloads)
+    for m in pay:
+        model = model_at(float(m))
+        x = _sample_region(rng, per, path, reg)
+        q, qd, _, _ = _region_state(x, path, reg)
+        for qi, vi in zip(q, qd):
+            diff = np.abs(model.drift(qi, vi) - nominal.drift(qi, vi))
+            rho = rho_const + rho_quad @ np.abs(vi[jj] * vi[kk])
+            worst = np.maximum(worst, diff / rho)
+    return worst
+
+
+# ----------------------------------------------------------------------------- k_s and saturation levels
+
+
+def _region_objectives(nominal: NominalModel, path: CosinePath, reg: Region, rho_const: np.ndarray,
+                       rho_quad: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Per-sample objectives, shape (len(x), 3, n): rows k_s term, m e2 + F01, rho."""
+    n = path.n_joints
+    jj, kk = _pairs(n)
+    q, qd, e2, thdd = _region_state(np.atleast_2d(x), path, reg)
+    out = np.empty((len(q), 3, n))
+    zero = np.zeros(n)
+    for s in range(len(q)):
+        f0 = nominal.drift(q[s], qd[s])
+        f02 = nominal.drift(q[s], zero)
+        rho = rho_const + rho_quad @ np.abs(qd[s, jj] * qd[s, kk])
+        out[s, 0] = np.abs(thdd[s] - reg.slope * e2[s] - f0) + rho
+        out[s, 1] = reg.slope * e2[s] + (f0 - f02)
+        out[s, 2] = rho
+    return out
+
+
+def _region_extremes(nominal: NominalModel, path: CosinePath, reg: Region, rho_const: np.ndarray,
+                     rho_quad: np.ndarray, n_samples: int, refine_iters: int,
+                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(k_s, [Sa_min, Sa_max] (2, n), [rho_min, rho_max] (2, n)) over Omega_r x Theta_D."""
+    n = path.n_joints
+    x = _sample_region(rng, n_samples, path, reg)
+    vals = _region_objectives(nominal, path, reg, rho_const, rho_quad, x)
+    step0 = np.concatenate([[0.3 / path.omega], np.full(n, 0.2 * reg.cz), np.full(n, 0.2 * reg.cs)])
+
+    def project(xx: np.ndarray) -> np.ndarray:
+        e1, sig = _project_region(xx[1:1 + n], xx[1 + n:], reg)
+        return np.concatenate([xx[:1], e1, sig])
+
+    def extreme(row: int, i: int, sign: float) -> float:
+        k = int(np.argmax(sign * vals[:, row, i]))
+        best = sign * vals[k, row, i]
+        if refine_iters:
+            f = lambda xx: sign * _region_objectives(nominal, path, reg, rho_const, rho_quad, xx)[0, row, i]  # noqa
+            _, v = _hill_climb(f, x[k], project, step0, refine_iters, rng)
+            best = max(best, v)
+        return sign * best
+
+    k_s = np.array([extreme(0, i, 1.0) for i in range(n)])
+    sa = np.array([[extreme(1, i, -1.0) for i in range(n)], [extreme(1, i, 1.0) for i in range(n)]])
+    rho = np.array([[extreme(2, i, -1.0) for i in range(n)], [extreme(2, i, 1.0) for i in range(n)]])
+    return k_s, sa, rho
+
+
+# ----------------------------------------------------------------------------- synthesis
+
+
+def synthesize(model_at: ModelAt, nominal: NominalModel, path: CosinePath, *, payload_nominal: float,
+               payload_min: float, payload_max: float, region: Region, gamma: np.ndarray | None = None,
+               seed: int = 0, options: DesignOptions = DesignOptions()) -> Design:
+    """Computes the Chapter 4 design from the model (see the module docstring).
+
+    Args:
+        model_at: Payload (kg) -> NominalModel of the same arm with that payload.
+        nominal: The nominal model (payload_nominal).
+        path: Desired path.
+        payload_nominal: m_nom, kg.
+        payload_min: m_min, kg.
+        payload_max: m_max, kg.
+        region: Omega_r and the surface slopes.
+        gamma: gamma of (4.18), shape (n,); None: solve (I - N) gamma = 1.
+        seed: Seed of all sampling.
+        options: Sampling effort and margin.
+
+    Returns:
+        The design.
+
+    Raises:
+        DesignError: I - N is not an M-matrix (message gives the feasible payload range), or the
+            given gamma violates (I - N) gamma > 0.
+    """
+    if options.config_domain not in ("limits", "region"):
+        raise DesignError(f"design.config_domain: must be 'limits' or 'region' (got {options.config_domain!r})")
+    t0 = time.perf_counter()
+    n = nominal.n_joints
+    rng = np.random.default_rng(seed)
+    margin = options.margin
+    payloads = np.unique(np.linspace(payload_min, payload_max, max(2, options.n_payloads)))
+    if payload_max == payload_min:
+        payloads = np.array([payload_min])
+
+    # --- N and the M-matrix test
+    if options.config_domain == "limits":
+        lo, hi = _config_box(nominal)
+        qs = rng.uniform(lo, hi, (options.n_config_samples, n))
+    else:
+        qs, _, _, _ = _region_state(_sample_region(rng, options.n_config_samples, path, region), path, region)
+        lo, hi = qs.min(0), qs.max(0)
+    n_raw = _n_bound(model_at, nominal, payloads, qs, options.refine_iters, (lo, hi), rng)
+    N = n_raw * (1 + margin)
+    i_minus_n = np.eye(n) - N
+    minors = leading_minors(i_minus_n)
+    if not is_m_matrix(i_minus_n):
+        lo_m, hi_m = feasible_payload_range(model_at, nominal, payload_nominal, payload_min, payload_max, qs,
+                                            options.n_payloads, margin)
+        raise DesignError(
+            f"nominal.payload_min/payload_max: I - N is not an M-matrix for payloads [{payload_min:g}, "
+            f"{payload_max:g}] kg around the nominal {payload_nominal:g} kg (leading principal minors "
+            f"{np.array2string(minors, precision=3)}; max N_ii = {np.max(np.diag(N)):.3f}); it holds for "
+            f"about [{lo_m:.4g}, {hi_m:.4g}] kg (margin {margin:g}, sampled)")
+
+    # --- rho
+    q_rho, _, _, _ = _region_state(_sample_region(rng, options.n_rho_samples, path, region), path, region)
+    rho_pay = payloads[~np.isclose(payloads, payload_nominal)]
+    c_raw, a_raw = _rho_coefficients(model_at, nominal, rho_pay, q_rho) if len(rho_pay) else \
+        (np.zeros(n), np.zeros((n, n * (n + 1) // 2)))
+    rho_const = c_raw * (1 + margin)
+    rho_quad = a_raw * (1 + margin)
+    check_rng = np.random.default_rng([seed, 1])  # fresh samples, independent of the fitting draws
+    safe_const = np.where(rho_const > 0, rho_const, 1e-12)  # a zero bound (no uncertainty) checks as 0/eps
+    worst = rho_check(model_at, nominal, path, region, safe_const, rho_quad, payload_min, payload_max,
+                      options.n_check_samples, options.n_check_payloads, check_rng) \
+        if payload_max > payload_min else np.zeros(n)
+
+    # --- k_s, beta, saturation levels
+    k_raw, sa_raw, rho_ext = _region_extremes(nominal, path, region, rho_const, rho_quad,
+                                              options.n_region_samples, options.refine_iters, rng)
+    k_s = k_raw * (1 + margin)
+    inv = np.linalg.inv(i_minus_n)
+    if gamma is None:
+        gamma = inv @ np.ones(n)
+    gamma = np.asarray(gamma, float)
+    if not np.all(i_minus_n @ gamma > 0):
+        raise DesignError(f"controller.gamma: (I - N) gamma must be > 0 per joint (got "
+                          f"{np.array2string(i_minus_n @ gamma, precision=3)})")
+    beta = inv @ (N @ k_s + gamma)
+    sb_raw = rho_ext + beta
+    widen = np.array([-1.0, 1.0])[:, None]
+    sa = sa_raw + widen * margin * np.abs(sa_raw)
+    sb = sb_raw + widen * margin * np.abs(sb_raw)
+    sb[0] = np.maximum(sb[0], 0.0)
+    # Like-for-like with the thesis: the same formulas without any margin.
+    inv_raw = np.linalg.inv(np.eye(n) - n_raw)
+    beta_raw = inv_raw @ (n_raw @ k_raw + gamma)
+    raw = {"N": n_raw, "k_s": k_raw, "beta": beta_raw, "rho_const": c_raw, "rho_quad": a_raw,
+           "sat_a_min": sa_raw[0], "sat_a_max": sa_raw[1], "rho_min": rho_ext[0] / (1 + margin) if margin else
+           rho_ext[0], "rho_max": rho_ext[1] / (1 + margin) if margin else rho_ext[1]}
+    raw["sat_b_min"] = raw["rho_min"] + beta_raw
+    raw["sat_b_max"] = raw["rho_max"] + beta_raw
+    return Design(N=N, k_s=k_s, gamma=gamma, beta=beta, rho_const=rho_const, rho_quad=rho_quad,
+                  sat_a_min=sa[0], sat_a_max=sa[1], sat_b_min=sb[0], sat_b_max=sb[1], region=region,
+                  payload_nominal=float(payload_nominal), payload_range=(float(payload_min), float(payload_max)),
+                  minors=minors, rho_worst_ratio=worst, margin=margin, raw=raw,
+                  seconds=time.perf_counter() - t0, options=options)
+
+
+# ----------------------------------------------------------------------------- scenario glue
+
+
+def scenario_region(s) -> Region:
+    """Omega_r of a scenario (controller.region_*, surface_slope)."""
+    c = s.controller
+    return Region(cs=c.region_cs, cz=c.region_cz, norm=c.region_norm, slope=np.asarray(c.surface_slope, float))
+
+
+def design_for_scenario(s, nominal: NominalModel, path: CosinePath,
+                        options: DesignOptions = DesignOptions()) -> Design:
+    """The design of a scenario: its payload range, region, gamma and seed; models via build.nominal_model.
+
+    Args:
+        s: The scenario (vsc_robot.scenario.Scenario).
+        nominal: Its nominal model.
+        path: Its desired path.
+        options: Sampling effort and margin.
+
+    Returns:
+        The design.
+    """
+    from vsc_robot import build  # build imports this module lazily; import it lazily too
+
+    @functools.lru_cache(maxsize=None)
+    def model_at(m: float) -> NominalModel:
+        return nominal if m == s.nominal.payload else build.nominal_model(s, payload=m)
+
+    gamma = np.asarray(s.controller.gamma, float) if s.controller.gamma else None
+    return synthesize(model_at, nominal, path, payload_nominal=s.nominal.payload,
+                      payload_min=s.nominal.payload_min, payload_max=s.nominal.payload_max,
+                      region=scenario_region(s), gamma=gamma, seed=s.seed, options=options)
+
+
+def _jsonable(x):
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def rho_formula(const: np.ndarray, quad: np.ndarray, i: int, digits: int = 3) -> str:
+    """rho_i as text, e.g. ``0.8 + 0.06 |qd1 qd2| + 0.05 qd2^2`` (terms below 1e-9 omitted)."""
+    n = len(const)
+    terms = [f"{const[i]:.{digits}g}"]
+    for p, (j, k) in enumerate(zip(*_pairs(n))):
+        a = quad[i, p]
+        if abs(a) > 1e-9:
+            terms.append(f"{a:.{digits}g} " + (f"qd{j + 1}^2" if j == k else f"|qd{j + 1} qd{k + 1}|"))
+    return " + ".join(terms)
+
+
+def design_to_dict(d: Design) -> dict:
+    """JSON-serialisable form of a design."""
+    n = len(d.beta)
+    out = {k: _jsonable(getattr(d, k)) for k in ("N", "k_s", "gamma", "beta", "rho_const", "rho_quad",
+                                                 "sat_a_min", "sat_a_max", "sat_b_min", "sat_b_max", "minors",
+                                                 "rho_worst_ratio", "margin", "payload_nominal", "seconds")}
+    out["payload_range"] = list(d.payload_range)
+    out["m_matrix"] = bool(is_m_matrix(np.eye(n) - d.N))
+    out["region"] = {"cs": d.region.cs, "cz": d.region.cz, "norm": d.region.norm,
+                     "surface_slope": d.region.slope.tolist()}
+    out["rho_pairs"] = [[int(j) + 1, int(k) + 1] for j, k in zip(*_pairs(n))]
+    out["rho_formulas"] = [rho_formula(d.rho_const, d.rho_quad, i) for i in range(n)]
+    out["raw"] = _jsonable(d.raw)
+    out["options"] = asdict(d.options)
+    return out
+
+
+def design_report(s, options: DesignOptions = DesignOptions()) -> dict:
+    """Builds the scenario's nominal model and path, synthesizes the design, returns a JSON-able report.
+
+    Args:
+        s: The scenario.
+        options: Sampling effort and margin.
+
+    Returns:
+        ``{"scenario", "model", "n_joints", "plant_inertia", "design": design_to_dict(...)}``.
+
+    Raises:
+        DesignError: the design is infeasible (see :func:`synthesize`).
+    """
+    from vsc_robot import build
+    from vsc_robot.scenario import validate_dims
+
+    nominal = build.nominal_model(s)
+    validate_dims(s, nominal.n_joints)
+    path = CosinePath.from_degrees(s.path.q0_deg, s.path.amplitude_deg, s.path.omega)
+    d = design_for_scenario(s, nominal, path, options)
+    return {"scenario": s.name, "model": s.plant.model, "n_joints": nominal.n_joints,
+            "plant_inertia": s.plant.inertia, "seed": s.seed, "design": design_to_dict(d)}
+
+
+def format_design_report(report: dict) -> str:
+    """A readable text form of :func:`design_report`'s output."""
+    d = report["design"]
+    n = report["n_joints"]
+    fmt = lambda v: "[" + ", ".join(f"{x:.4g}" for x in v) + "]"  # noqa: E731
+    reg = d["region"]
+    lines = [
+        f"design for scenario {report['scenario']} (model {report['model']}, {n} joints, "
+        f"inertia {report['plant_inertia']}, seed {report['seed']})",
+        f"  payload range [{d['payload_range'][0]:g}, {d['payload_range'][1]:g}] kg, nominal "
+        f"{d['payload_nominal']:g} kg",
+        f"  region of interest: |sigma| <= {reg['cs']:g}, |e1| <= {reg['cz']:g} ({reg['norm']} norm), "
+        f"m = {fmt(reg['surface_slope'])}",
+        f"  margin {d['margin']:g} (relative, on N, rho, k_s and the saturation levels); "
+        f"computed in {d['seconds']:.2f} s",
+        "  N (Assumption 4.1):",
+    ]
+    lines += ["    " + fmt(row) for row in d["N"]]
+    lines += [
+        f"  I - N is {'an' if d['m_matrix'] else 'NOT an'} M-matrix; leading principal minors {fmt(d['minors'])}",
+        f"  k_s   = {fmt(d['k_s'])}",
+        f"  gamma = {fmt(d['gamma'])}",
+        f"  beta  = {fmt(d['beta'])}",
+        "  rho_i (qd = theta_d' + e2_hat):",
+    ]
+    lines += [f"    rho{i + 1} = {f}" for i, f in enumerate(d["rho_formulas"])]
+    lines += [
+        f"  worst |F - F0| / rho on fresh samples: {fmt(d['rho_worst_ratio'])} (<= 1: rho is a bound)",
+        f"  Sa_min = {fmt(d['sat_a_min'])}   Sa_max = {fmt(d['sat_a_max'])}",
+        f"  Sb_min = {fmt(d['sat_b_min'])}   Sb_max = {fmt(d['sat_b_max'])}",
+    ]
+    return "\n".join(lines)
