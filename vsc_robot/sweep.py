@@ -187,7 +187,7 @@ def parse_sweep_table(table: Any) -> SweepSpec:
 def _check_name(name: str, where: str) -> None:
     import re
 
-    if name and not re.fullmatch(r"[A-Za-z0-9_.=,+\-]+", name) or name in (".", ".."):
+    if name and (not re.fullmatch(r"[A-Za-z0-9_.=,+\-]+", name) or name in (".", "..")):
         raise ScenarioError(f"{where}: must be letters, digits and _.=,+- only (got {name!r})")
 
 
@@ -642,8 +642,8 @@ def sweep(scenario_path: str | Path, *, grid: list[tuple[str, list[Any]]] | None
             if executor == "dask":
                 _dask_map(todo, runs_dir, record, scheduler, on_done)
             else:
-                workers = parallel or len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
-                    else parallel or os.cpu_count() or 1
+                cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+                workers = parallel or cores
                 _local_map(todo, runs_dir, record, min(workers, len(todo)), on_done)
     except KeyboardInterrupt:
         bar.close()
