@@ -53,8 +53,8 @@ SIGNALS: dict[str, tuple[str, str]] = {
     "sat_b": ("sat(rho + beta) active (0/1)", "-"),
 }
 
-# Colours: desired in dark grey, true signals in a joint colour, estimates in red.
-_DESIRED = [40, 40, 40]
+# Colours: desired in grey, true signals in a joint colour, estimates in red.
+_DESIRED = [190, 190, 190]  # light grey: the viewer is dark
 _ESTIMATE = [220, 50, 47]
 _MEASURED = [150, 150, 150]
 _JOINT_COLOURS = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [148, 103, 189], [140, 86, 75], [23, 190, 207]]
@@ -209,7 +209,7 @@ def _send_phase(rec: rr.RecordingStream, traj: Trajectory, slopes: np.ndarray, m
         c = (lo + hi) / 2
         rec.log(f"phase/{i + 1}/surface",
                 rr.LineStrips3D([[[c[0] - 2 * span, -(c[0] - 2 * span), 0], [c[0] + 2 * span, -(c[0] + 2 * span), 0]]],
-                                radii=[-1.0], colors=[_DESIRED], labels=["sigma_hat = 0"]), static=True)
+                                radii=[-1.0], colors=[[120, 120, 120]]), static=True)
         idx = _decimate_idx(len(traj.t), max_frames)
         rec.send_columns(f"phase/{i + 1}/now", indexes=[_time_col(traj.t[idx])],
                          columns=rr.Points3D.columns(positions=pts[idx]))
@@ -285,7 +285,7 @@ def run_blueprint(n_joints: int, *, has_arm: bool, has_path: bool, phase_boxes: 
     left: list = []
     if has_path:
         eye = _eye(*path_frame, oblique=False) if path_frame else None
-        left.append(rrb.Spatial3DView(name="Fig 4.2 tool path, x-z plane (grey desired, blue actual)",
+        left.append(rrb.Spatial3DView(name="Fig 4.2 tool path in the x-z plane (grey desired, blue actual)",
                                       origin="/world", contents=["+ /world/path/**", "+ /world/tool"],
                                       eye_controls=eye, line_grid=rrb.LineGrid3D(visible=False)))
     if has_arm:
@@ -303,7 +303,7 @@ def run_blueprint(n_joints: int, *, has_arm: bool, has_path: bool, phase_boxes: 
     if phase_boxes is not None:
         for i, (c, span) in zip(J, phase_boxes):
             centre = np.array([c[0], c[1], 0.0])
-            eye = rrb.EyeControls3D(position=centre + [0, 0, 1.3 * span], look_target=centre, eye_up=[0, 1, 0])
+            eye = rrb.EyeControls3D(position=centre + [0, 0, 1.8 * span], look_target=centre, eye_up=[0, 1, 0])
             phase_views.append(rrb.Spatial3DView(name=f"Fig 4.5 phase (e1_hat, e2_hat/m) {i}", origin=f"/phase/{i}",
                                                  eye_controls=eye, line_grid=rrb.LineGrid3D(visible=False)))
     col_b = [rrb.Vertical(*phase_views, _series_view("sigma_hat", [f"joints/{i}/sigma_hat" for i in J], ranges),
