@@ -86,8 +86,14 @@ def _decimate_idx(n_samples: int, max_samples: int) -> np.ndarray:
     return idx if idx[-1] == n_samples - 1 else np.append(idx, n_samples - 1)
 
 
+def sim_time_ns(t: np.ndarray) -> np.ndarray:
+    """Seconds -> the integer nanoseconds stored on the ``sim_time`` timeline (rounded, not truncated)."""
+    return np.round(np.asarray(t, dtype=np.float64) * 1e9).astype(np.int64)
+
+
 def _time_col(t: np.ndarray) -> rr.TimeColumn:
-    return rr.TimeColumn(TIMELINE, duration=np.asarray(t, dtype=np.float64))
+    # Rerun truncates float seconds to ns (k * 1e-4 s can land 1 ns early); round ourselves.
+    return rr.TimeColumn(TIMELINE, duration=sim_time_ns(t).astype("timedelta64[ns]"))
 
 
 def _send_scalars(rec: rr.RecordingStream, prefix: str, traj: Trajectory, *, colour_of_joint=None,
