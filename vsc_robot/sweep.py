@@ -412,7 +412,7 @@ def _dask_map(tasks: list[PlannedRun], runs_dir: Path, record: bool, scheduler: 
                                  key=f"vsc-run-{runs_dir.parent.name}-{t.name}-{time.time_ns()}", pure=False): t
                    for t in tasks}
         try:
-            for fut in as_completed(list(futures)):
+            for fut in as_completed(list(futures), loop=client.loop):
                 t = futures[fut]
                 try:
                     o = fut.result()

@@ -1,0 +1,261 @@
+"""Sweeps: grid -> scenarios -> runs -> summary.csv; failures, resume after interruption, Dask.
+
+Short horizons (0.3-0.5 s): the claims here are about orchestration (which runs ran, with
+which scenario, and that their numbers are exactly those of a run made on its own), not
+about control performance.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vsc_robot import metrics, scenario, sweep
+from vsc_robot.errors import ScenarioError
+from vsc_robot.run import simulate_scenario
+
+BASE = scenario.SCENARIO_DIR / "payload_sweep.toml"
+SHORT = {"sim.duration": 0.3, "sim.window": [0.1, 0.3]}
+
+
+def _direct_metrics(overrides: dict) -> dict:
+    """Metrics of the same scenario simulated in this process, without the sweep machinery."""
+    s = scenario.load(BASE, overrides)
+    return metrics.compute(simulate_scenario(s), s)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="vsc-robot")
+    sweep.register_cli(p.add_subparsers(dest="command", required=True))
+    return p
+
+
+# --------------------------------------------------------------------------- end to end
+
+
+def test_four_run_sweep_in_a_process_pool_matches_single_runs(tmp_path):
+    grid = [("plant.payload", [0.0, 1.2]), ("controller.eps", [0.01, 0.005])]
+    res = sweep.sweep(BASE, grid=grid, overrides=SHORT, out_root=tmp_path, name="pp", parallel=2, record=False,
+                      progress=False)
+    assert res.n_executed == 4 and res.n_skipped == 0 and res.n_failed == 0
+    rows = sweep.read_summary_csv(tmp_path / "pp" / "summary.csv")
+    # Cartesian product in grid order, last axis fastest.
+    assert [(float(r["plant.payload"]), float(r["controller.eps"])) for r in rows] == \
+        [(0.0, 0.01), (0.0, 0.005), (1.2, 0.01), (1.2, 0.005)]
+    for r in rows:
+        point = {"plant.payload": float(r["plant.payload"]), "controller.eps": float(r["controller.eps"])}
+        assert r["status"] == "ok" and r["reason"] == ""
+        # The worker's own scenario echoes the swept values: the overrides reached it.
+        assert float(r["payload"]) == point["plant.payload"] and float(r["eps"]) == point["controller.eps"]
+        assert float(r["duration"]) == 0.3
+        run_dir = tmp_path / "pp" / "runs" / r["run"]
+        assert sorted(p.name for p in run_dir.iterdir()) == ["metrics.json", "scenario.json", "trajectory.npz"]
+        # Same scenario => identical numbers, whether run by a pool worker or here.
+        direct = metrics.flatten(_direct_metrics({**SHORT, **point}))
+        for key in ("tracking_error_max_1", "tracking_error_rms_2", "peak_torque_1", "saturated_fraction"):
+            assert float(r[key]) == direct[key], key
+        assert json.loads((run_dir / "metrics.json").read_text())["eps"] == point["controller.eps"]
+    # eps and payload do change the runs (the table is not four copies of one run).
+    assert len({r["tracking_error_max_1"] for r in rows}) == 4
+    assert not list((tmp_path / "pp").glob(".*tmp*")) and not list((tmp_path / "pp" / "runs").glob(".*"))
+
+
+def test_diverging_run_is_recorded_failed_and_the_others_finish(tmp_path, capsys):
+    args = _parser().parse_args(["sweep", str(BASE), "--grid", "sim.max_abs_velocity=1000,0.01,500",
+                                 "--duration", "0.3", "--window", "0.1,0.3", "--out", str(tmp_path),
+                                 "--name", "div", "--parallel", "1", "--no-recording", "--quiet"])
+    assert args.func(args) == 1  # some run failed
+    out = capsys.readouterr().out
+    rows = sweep.read_summary_csv(tmp_path / "div" / "summary.csv")
+    assert [r["status"] for r in rows] == ["ok", "failed", "ok"]
+    failed = rows[1]
+    assert "max_abs_velocity" in failed["reason"] and failed["tracking_error_max_1"] == ""
+    d = tmp_path / "div" / "runs" / failed["run"]
+    assert (d / "failed.json").is_file() and not (d / "metrics.json").exists()
+    assert json.loads((d / "failed.json").read_text())["reason"] == failed["reason"]
+    # The velocity guard does not act on the ok runs: they equal a run without it.
+    ok = metrics.flatten(_direct_metrics(SHORT))
+    for r in (rows[0], rows[2]):
+        assert float(r["tracking_error_max_1"]) == ok["tracking_error_max_1"]
+        assert (tmp_path / "div" / "runs" / r["run"] / "metrics.json").is_file()
+    assert "failed" in out and "1 failed" in out
+
+
+# --------------------------------------------------------------------------- resume
+
+DRIVER = """
+import sys
+from vsc_robot import sweep
+
+if __name__ == "__main__":
+    sweep.sweep(sys.argv[1], grid=[("plant.payload", [0.0, 0.4, 0.8, 1.2])],
+                overrides={"sim.duration": 0.5, "sim.window": [0.1, 0.5]}, out_root=sys.argv[2], name="res",
+                parallel=1, record=False, progress=False)
+"""
+
+
+def _complete(runs_dir: Path) -> list[Path]:
+    return sorted(p.parent for p in runs_dir.glob("*/metrics.json"))
+
+
+def test_interrupted_sweep_resumes_without_redoing_complete_runs(tmp_path):
+    driver = tmp_path / "driver.py"
+    driver.write_text(textwrap.dedent(DRIVER))
+    out = tmp_path / "out"
+    runs_dir = out / "res" / "runs"
+    proc = subprocess.Popen([sys.executable, str(driver), str(BASE), str(out)])
+    try:
+        deadline = time.monotonic() + 120
+        while len(_complete(runs_dir)) < 2 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGKILL)  # no chance to clean up: as after a crash
+    finally:
+        proc.wait()
+    assert not (out / "res" / "summary.csv").exists(), "sweep finished before it could be interrupted"
+    done_before = _complete(runs_dir)
+    assert 2 <= len(done_before) < 4
+    stamps = {d.name: (d.stat().st_mtime_ns, (d / "metrics.json").stat().st_mtime_ns) for d in done_before}
+
+    res = sweep.sweep(BASE, grid=[("plant.payload", [0.0, 0.4, 0.8, 1.2])],
+                      overrides={"sim.duration": 0.5, "sim.window": [0.1, 0.5]}, out_root=out, name="res",
+                      parallel=1, record=False, progress=False)
+    assert res.n_skipped == len(done_before) and res.n_executed == 4 - len(done_before)
+    assert {o.name for o in res.outcomes if o.skipped} == set(stamps)
+    for name, st in stamps.items():  # untouched
+        d = runs_dir / name
+        assert (d.stat().st_mtime_ns, (d / "metrics.json").stat().st_mtime_ns) == st
+    assert not list(runs_dir.glob(".*"))  # the killed run's temporary directory is gone
+
+    # The resumed table is exactly the table of an uninterrupted sweep.
+    fresh = sweep.sweep(BASE, grid=[("plant.payload", [0.0, 0.4, 0.8, 1.2])],
+                        overrides={"sim.duration": 0.5, "sim.window": [0.1, 0.5]}, out_root=tmp_path / "fresh",
+                        name="res", parallel=1, record=False, progress=False)
+    assert fresh.n_executed == 4
+    assert (out / "res" / "summary.csv").read_text() == (tmp_path / "fresh" / "res" / "summary.csv").read_text()
+
+    # A damaged result is not mistaken for one: truncated metrics.json -> only that run is redone.
+    victim = runs_dir / res.outcomes[1].name / "metrics.json"
+    victim.write_text(victim.read_text()[:40])
+    again = sweep.sweep(BASE, grid=[("plant.payload", [0.0, 0.4, 0.8, 1.2])],
+                        overrides={"sim.duration": 0.5, "sim.window": [0.1, 0.5]}, out_root=out, name="res",
+                        parallel=1, record=False, progress=False)
+    assert again.n_executed == 1 and [o.skipped for o in again.outcomes] == [True, False, True, True]
+    assert (out / "res" / "summary.csv").read_text() == (tmp_path / "fresh" / "res" / "summary.csv").read_text()
+
+
+def test_a_result_of_another_scenario_is_not_reused(tmp_path):
+    grid = [("plant.payload", [0.0])]
+    first = sweep.sweep(BASE, grid=grid, overrides=SHORT, out_root=tmp_path, name="s", parallel=1, record=False,
+                        progress=False)
+    same = sweep.sweep(BASE, grid=grid, overrides=SHORT, out_root=tmp_path, name="s", parallel=1, record=False,
+                       progress=False)
+    other = sweep.sweep(BASE, grid=grid, overrides={**SHORT, "controller.eps": 0.01}, out_root=tmp_path, name="s",
+                        parallel=1, record=False, progress=False)
+    assert (first.n_executed, same.n_executed, other.n_executed) == (1, 0, 1)
+    assert other.outcomes[0].metrics["eps"] == 0.01
+
+
+# --------------------------------------------------------------------------- declaration errors
+
+
+def test_grid_specs_parse_like_linspace_and_lists():
+    field, values = sweep.parse_grid_arg("plant.payload=0:1.2:7")
+    assert field == "plant.payload" and values[0] == 0.0 and values[-1] == 1.2 and len(values) == 7
+    np.testing.assert_allclose(values, np.linspace(0, 1.2, 7), rtol=0, atol=1e-12)
+    assert values[1] == 0.2  # rounded, so names and resumed scenarios compare equal
+    assert sweep.parse_grid_arg("controller.eps=0.02,0.01,0.005,0.0025") == \
+        ("controller.eps", [0.02, 0.01, 0.005, 0.0025])
+    assert sweep.parse_grid_arg("controller.switching=sgn,sat")[1] == ["sgn", "sat"]
+
+
+@pytest.mark.parametrize("item, needle", [
+    ("plant.payload", "--grid plant.payload"),
+    ("plant.payload=", "plant.payload: empty grid"),
+    ("plant.payload=0:1.2", "A:B:K"),
+    ("plant.payload=0:1.2:x", "A:B:K"),
+    ("plant.payload=0:1.2:0", "K must be an integer >= 1"),
+    ("plant.payload=0:1.2:1", "K = 1 needs A == B"),
+    ("plant.payload=1,,2", "empty value"),
+])
+def test_bad_grid_argument_names_the_field(item, needle):
+    with pytest.raises(ScenarioError, match=needle.replace("+", r"\+")):
+        sweep.parse_grid_arg(item)
+
+
+@pytest.mark.parametrize("table, needle", [
+    ('grid = [1, 2]', r"sweep\.grid: expected a table"),
+    ('grid = { "plant.payload" = [] }', r"sweep\.grid\.plant\.payload: empty list"),
+    ('grid = { "plant.payload" = 3 }', r"sweep\.grid\.plant\.payload: expected a list"),
+    ('grid = { "plant.payload" = "0:1.2" }', r"sweep\.grid\.plant\.payload: grid '0:1.2': expected A:B:K"),
+    ('grid = { "plant.payload" = [0.0, 0.0] }', r"sweep\.grid\.plant\.payload: duplicate value 0\.0"),
+    ('grid = { "plant.nope" = [1.0] }', r"plant\.nope: unknown field 'nope'"),
+    ('grid = { "plant" = [1.0] }', r"plant: is a section"),
+    ('grid = { "plant.payload" = [0.0, -1.0] }', r"plant\.payload: must be >= 0 kg.*grid point plant\.payload=-1\.0"),
+    ('grid = { "plant.payload" = ["heavy"] }', r"plant\.payload: expected a number"),
+    ('grid = { "plant.payload" = [0.0] }\nparalel = 2', r"sweep\.paralel: unknown key \(allowed: grid, "),
+    ('grid = { "plant.payload" = [0.0] }\nparallel = -1', r"sweep\.parallel: must be an integer >= 0"),
+    ('grid = { "plant.payload" = [0.0] }\nrecord = "yes"', r"sweep\.record: expected true/false"),
+    ('grid = { "plant.payload" = [0.0] }\nname = "a/b"', r"sweep\.name: must be letters"),
+    ('parallel = 2', r"sweep\.grid: nothing to sweep"),
+])
+def test_bad_sweep_table_names_the_field_before_anything_runs(tmp_path, table, needle):
+    f = tmp_path / "bad.toml"
+    f.write_text(scenario.DEFAULT_SCENARIO.read_text() + "\n[sweep]\n" + table + "\n")
+    with pytest.raises(ScenarioError, match=needle):
+        sweep.sweep(f, out_root=tmp_path / "out", record=False, progress=False)
+    assert not (tmp_path / "out").exists()
+
+
+def test_sweep_table_accepts_dotted_toml_keys_and_ab_k_strings():
+    spec = sweep.parse_sweep_table({"grid": {"plant": {"payload": "0:1.2:4"}, "controller.eps": [0.01, 0.005]},
+                                    "parallel": 2})
+    assert spec.grid == (("plant.payload", (0.0, 0.4, 0.8, 1.2)), ("controller.eps", (0.01, 0.005)))
+    assert spec.parallel == 2 and spec.record is True
+    raw = scenario.load_raw(BASE)
+    raw.pop("sweep")
+    runs = sweep.plan(raw, spec.grid, SHORT)
+    assert len(runs) == 8 and runs[1].scenario.controller.eps == 0.005 and runs[2].scenario.plant.payload == 0.4
+    assert len({r.name for r in runs}) == 8
+
+
+def test_command_line_conflicts_are_errors(tmp_path):
+    with pytest.raises(ScenarioError, match=r"controller\.eps: both swept"):
+        sweep.sweep(BASE, grid=[("controller.eps", [0.01])], overrides={"controller.eps": 0.02}, out_root=tmp_path,
+                    progress=False)
+    with pytest.raises(ScenarioError, match=r"--scheduler: required"):
+        sweep.sweep(BASE, executor="dask", out_root=tmp_path, progress=False)
+    with pytest.raises(ScenarioError, match=r"--executor: must be one of local, dask"):
+        sweep.sweep(BASE, executor="slurm", out_root=tmp_path, progress=False)
+    # Same last name component in two swept fields: names spell the fields out and stay distinct.
+    raw = scenario.load_raw(BASE)
+    raw.pop("sweep")
+    runs = sweep.plan(raw, (("plant.payload", (0.0, 0.6)), ("nominal.payload", (0.0, 0.6))))
+    assert len({r.name for r in runs}) == 4
+
+
+# --------------------------------------------------------------------------- Dask
+
+
+def test_dask_executor_on_a_local_cluster_gives_the_local_table(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    grid = [("plant.payload", [0.0, 1.2])]
+    local = sweep.sweep(BASE, grid=grid, overrides=SHORT, out_root=tmp_path / "local", name="d", parallel=1,
+                        record=False, progress=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        res = sweep.sweep(BASE, grid=grid, overrides=SHORT, out_root=tmp_path / "dask", name="d",
+                          executor="dask", scheduler=cluster.scheduler_address, record=False, progress=False)
+    assert res.n_executed == 2 and res.n_failed == 0
+    assert (tmp_path / "dask" / "d" / "summary.csv").read_text() == (tmp_path / "local" / "d" / "summary.csv").read_text()
+    for o in res.outcomes:
+        assert (tmp_path / "dask" / "d" / "runs" / o.name / "metrics.json").is_file()
