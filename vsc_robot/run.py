@@ -25,8 +25,6 @@ from vsc_robot.scenario import Scenario
 from vsc_robot.simulate import simulate
 from vsc_robot.trajectory import Trajectory
 
-RECORDING_RATE_3D = 100.0  # Hz: the 3D arm needs no more
-
 
 @dataclass(frozen=True)
 class RunResult:
@@ -81,17 +79,14 @@ def simulate_scenario(s: Scenario) -> Trajectory:
 
 
 def write_recording(path: Path, setup: Setup, traj: Trajectory, name: str) -> None:
-    """The run's Rerun recording (signals at full rate, 3D arm at RECORDING_RATE_3D)."""
+    """The run's Rerun recording: all signals, the arm in 3D, the tool path desired vs actual."""
     from vsc_robot import recording
 
-    stride = max(1, int(round(1.0 / (RECORDING_RATE_3D * setup.scenario.control_dt))))
-    idx = np.arange(0, len(traj.t), stride)
     bodies = setup.plant.body_names()
-    pos = setup.plant.body_positions(traj.q[idx], bodies)
-    pos_d = setup.plant.body_positions(traj.theta_d[idx], ["payload"])[:, 0]
-    recording.write_run_recording(path, traj, name=name, body_t=traj.t[idx],
-                                  body_positions={b: pos[:, i] for i, b in enumerate(bodies)},
-                                  design=setup.design, ee_path=(pos_d, pos[:, bodies.index("payload")]))
+    pos = setup.plant.body_positions(traj.q, bodies)
+    tool_d = setup.plant.body_positions(traj.theta_d, ["payload"])[:, 0]
+    recording.write_run_recording(path, traj, name=name, body_positions={b: pos[:, i] for i, b in enumerate(bodies)},
+                                  design=setup.design, ee_path=(tool_d, pos[:, bodies.index("payload")]))
 
 
 def run(s: Scenario, out_root: str | Path, *, name: str | None = None, record: bool = True) -> RunResult:
@@ -115,22 +110,26 @@ def run(s: Scenario, out_root: str | Path, *, name: str | None = None, record: b
     tmp = out_root / f".{name}.tmp-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
-    (tmp / "scenario.json").write_text(json.dumps(s.to_dict(), indent=2))
-    t0 = time.perf_counter()
     try:
-        traj = simulate_setup(setup)
-    except SimulationDiverged as exc:
+        (tmp / "scenario.json").write_text(json.dumps(s.to_dict(), indent=2))
+        t0 = time.perf_counter()
+        try:
+            traj = simulate_setup(setup)
+        except SimulationDiverged as exc:
+            wall = time.perf_counter() - t0
+            (tmp / "failed.json").write_text(json.dumps({"name": name, "status": "failed", "reason": str(exc)},
+                                                        indent=2))
+            _replace(tmp, final)
+            return RunResult(name, "failed", str(exc), {}, final, wall, 0)
         wall = time.perf_counter() - t0
-        (tmp / "failed.json").write_text(json.dumps({"name": name, "status": "failed", "reason": str(exc)}, indent=2))
+        m = metrics_mod.compute(traj, s)
+        traj.save(tmp / "trajectory.npz")
+        if record:
+            write_recording(tmp / "recording.rrd", setup, traj, name)
+        (tmp / "metrics.json").write_text(json.dumps(m, indent=2))
         _replace(tmp, final)
-        return RunResult(name, "failed", str(exc), {}, final, wall, 0)
-    wall = time.perf_counter() - t0
-    m = metrics_mod.compute(traj, s)
-    traj.save(tmp / "trajectory.npz")
-    if record:
-        write_recording(tmp / "recording.rrd", setup, traj, name)
-    (tmp / "metrics.json").write_text(json.dumps(m, indent=2))
-    _replace(tmp, final)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)  # only left over if something above raised
     return RunResult(name, "ok", "", m, final, wall, len(traj.t))
 
 
