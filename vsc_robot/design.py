@@ -160,6 +160,11 @@ def is_m_matrix(a: np.ndarray) -> bool:
     return bool(np.all(off <= 0) and np.all(leading_minors(a) > 0))
 
 
+def beta_from(N: np.ndarray, k_s: np.ndarray, gamma: np.ndarray) -> np.ndarray:
+    """(4.18): beta = (I - N)^-1 (N k_s + gamma), shape (n,)."""
+    return np.linalg.solve(np.eye(len(N)) - N, N @ k_s + gamma)
+
+
 # ----------------------------------------------------------------------------- sampling helpers
 
 
@@ -486,15 +491,14 @@ def synthesize(model_at: ModelAt, nominal: NominalModel, path: CosinePath, *, pa
     if not np.all(i_minus_n @ gamma > 0):
         raise DesignError(f"controller.gamma: (I - N) gamma must be > 0 per joint (got "
                           f"{np.array2string(i_minus_n @ gamma, precision=3)})")
-    beta = inv @ (N @ k_s + gamma)
+    beta = beta_from(N, k_s, gamma)
     sb_raw = rho_ext + beta
     widen = np.array([-1.0, 1.0])[:, None]
     sa = sa_raw + widen * margin * np.abs(sa_raw)
     sb = sb_raw + widen * margin * np.abs(sb_raw)
     sb[0] = np.maximum(sb[0], 0.0)
     # Like-for-like with the thesis: the same formulas without any margin.
-    inv_raw = np.linalg.inv(np.eye(n) - n_raw)
-    beta_raw = inv_raw @ (n_raw @ k_raw + gamma)
+    beta_raw = beta_from(n_raw, k_raw, gamma)
     raw = {"N": n_raw, "k_s": k_raw, "beta": beta_raw, "rho_const": c_raw, "rho_quad": a_raw,
            "sat_a_min": sa_raw[0], "sat_a_max": sa_raw[1], "rho_min": rho_ext[0] / (1 + margin) if margin else
            rho_ext[0], "rho_max": rho_ext[1] / (1 + margin) if margin else rho_ext[1]}

@@ -1,0 +1,139 @@
+"""Design synthesis: against the thesis' numbers, closed forms and fresh random samples."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from vsc_robot import build, design, scenario
+from vsc_robot.errors import DesignError
+from vsc_robot.paths import CosinePath
+
+NO_MARGIN = design.DesignOptions(margin=0.0)
+
+
+def _setup(name: str, overrides: dict | None = None):
+    s = scenario.load(name, overrides or {})
+    nominal = build.nominal_model(s)
+    path = CosinePath.from_degrees(s.path.q0_deg, s.path.amplitude_deg, s.path.omega)
+    return s, nominal, path
+
+
+@functools.lru_cache(maxsize=None)
+def _design(name: str, items: tuple = (), margin: float = 0.05) -> tuple:
+    s, nominal, path = _setup(name, dict(items))
+    return s, nominal, path, design.design_for_scenario(s, nominal, path, design.DesignOptions(margin=margin))
+
+
+def test_m_matrix_test_closed_form():
+    assert design.is_m_matrix(np.array([[1.0, -0.5], [-0.5, 1.0]]))
+    assert not design.is_m_matrix(np.array([[1.0, -1.0], [-1.0, 1.0]]))  # singular: minor 0
+    assert not design.is_m_matrix(np.array([[1.0, 0.1], [-0.1, 1.0]]))  # positive off-diagonal
+    np.testing.assert_allclose(design.leading_minors(np.array([[2.0, -1.0], [-1.0, 2.0]])), [2.0, 3.0])
+
+
+def test_beta_formula_reproduces_spec_note_c():
+    # (4.18) with the thesis' own N, k_s, gamma gives (7.72, 68.15) (spec, note (c)).
+    beta = design.beta_from(np.array([[0.06, 0.02], [0.57, 0.19]]), np.array([52.0, 103.5]), np.array([0.7, 1.5]))
+    np.testing.assert_allclose(beta, [7.72, 68.15], atol=0.01)
+
+
+def test_thesis_inertia_reproduces_thesis_N_rho_const_and_sat_a():
+    # The spec: the thesis' N and saturation levels are reproduced with its inertia approximation.
+    _, _, _, d = _design("oh1994_two_link", (("plant.inertia", "thesis"), ("controller.gamma", (0.7, 1.5))), 0.0)
+    np.testing.assert_allclose(d.N, [[0.06, 0.02], [0.57, 0.19]], atol=0.006)  # thesis rounds to 2 decimals
+    np.testing.assert_allclose(d.rho_const, [0.8, 1.6], atol=0.05)
+    np.testing.assert_allclose([d.sat_a_min[0], d.sat_a_max[0]], [-7.64, 11.34], rtol=0.04)
+    np.testing.assert_allclose([d.sat_a_min[1], d.sat_a_max[1]], [-27.48, 5.1], rtol=0.04)
+    # k_s is the spec's known non-reproduction: ~ (44, 78), not (52, 103.5) (note (b)).
+    np.testing.assert_allclose(d.k_s, [44, 78], rtol=0.05)
+
+
+def test_exact_inertia_N_is_larger_than_the_thesis():
+    _, _, _, d = _design("oh1994_two_link", (), 0.0)
+    assert d.N[1, 0] > 0.6 and d.N[1, 1] > 0.25  # thesis (approximate inertia): 0.57, 0.19
+    assert design.is_m_matrix(np.eye(2) - d.N)
+
+
+@pytest.mark.parametrize("name", ["oh1994_two_link", "ur5"])
+def test_fresh_samples_never_exceed_rho(name):
+    s, nominal, path, d = _design(name)
+    assert np.all(d.rho_worst_ratio <= 1.0)
+    model_at = functools.lru_cache(maxsize=None)(lambda m: build.nominal_model(s, payload=m))
+    worst = design.rho_check(model_at, nominal, path, d.region, d.rho_const, d.rho_quad, s.nominal.payload_min,
+                             s.nominal.payload_max, 600, 6, np.random.default_rng(12345))
+    assert np.all(worst <= 1.0), worst
+    assert np.max(worst) > 0.2  # the check is not vacuous: rho is not absurdly loose
+
+
+def test_fresh_samples_never_exceed_N():
+    s, nominal, _, d = _design("ur5")
+    rng = np.random.default_rng(777)
+    lo, hi = design._config_box(nominal)
+    for m in rng.uniform(s.nominal.payload_min, s.nominal.payload_max, 4):
+        model = build.nominal_model(s, payload=float(m))
+        for q in rng.uniform(lo, hi, (150, nominal.n_joints)):
+            assert np.all(design._n_entries(model, nominal, q) <= d.N + 1e-12)
+
+
+def test_saturation_inactive_inside_region():
+    # Sa bounds m e2 + F01 on fresh samples of Omega_r x Theta_D, so the law is unsaturated there.
+    s, nominal, path, d = _design("oh1994_two_link")
+    rng = np.random.default_rng(99)
+    x = design._sample_region(rng, 2000, path, d.region)
+    vals = design._region_objectives(nominal, path, d.region, d.rho_const, d.rho_quad, x)
+    assert np.all(vals[:, 1] >= d.sat_a_min) and np.all(vals[:, 1] <= d.sat_a_max)
+    assert np.all(vals[:, 2] + d.beta >= d.sat_b_min) and np.all(vals[:, 2] + d.beta <= d.sat_b_max)
+    assert np.all(vals[:, 0] <= d.k_s)
+
+
+def test_euclidean_region_gives_narrower_levels():
+    _, _, _, cw = _design("oh1994_two_link", (("plant.inertia", "thesis"),), 0.0)
+    _, _, _, eu = _design("oh1994_two_link", (("plant.inertia", "thesis"), ("controller.region_norm", "euclidean")),
+                          0.0)
+    assert eu.region.norm == "euclidean"
+    assert np.all(eu.sat_a_max - eu.sat_a_min < cw.sat_a_max - cw.sat_a_min)
+
+
+def test_infeasible_payload_range_gives_clear_error():
+    s, nominal, path = _setup("oh1994_two_link", {"nominal.payload": 3.0, "nominal.payload_max": 6.0,
+                                                  "plant.payload": 6.0})
+    with pytest.raises(DesignError) as info:
+        design.design_for_scenario(s, nominal, path)
+    msg = str(info.value)
+    assert "M-matrix" in msg and "nominal.payload_min/payload_max" in msg and "it holds for about" in msg
+    lo, hi = (float(v) for v in msg.split("it holds for about [")[1].split("]")[0].split(","))
+    assert 0.0 < lo < 3.0 < hi < 6.0
+    # ... and the reported range is itself feasible.
+    s2, nominal2, path2 = _setup("oh1994_two_link", {"nominal.payload": 3.0, "nominal.payload_min": lo + 0.01,
+                                                     "nominal.payload_max": hi - 0.01, "plant.payload": 3.0})
+    d = design.design_for_scenario(s2, nominal2, path2)
+    assert design.is_m_matrix(np.eye(2) - d.N)
+
+
+def test_design_is_deterministic_and_seeded():
+    s, nominal, path = _setup("oh1994_two_link")
+    a = design.design_for_scenario(s, nominal, path)
+    b = design.design_for_scenario(s, nominal, path)
+    for k in ("N", "beta", "rho_quad", "sat_a_min", "sat_b_max"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
+
+
+def test_report_is_json_and_readable():
+    import json
+
+    s = scenario.load("oh1994_two_link")
+    rep = design.design_report(s)
+    text = json.dumps(rep)
+    assert "rho_formulas" in text
+    out = design.format_design_report(json.loads(text))
+    assert "M-matrix" in out and "rho2 =" in out and "Sb_max" in out
+
+
+def test_build_uses_computed_design_when_empty():
+    s = scenario.load("ur5")
+    setup = build.build(s)
+    assert setup.design.rho_quad.shape == (6, 21)
+    assert np.all(setup.design.sat_b_min > 0)
