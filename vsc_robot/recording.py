@@ -116,8 +116,9 @@ def _send_scalars(rec: rr.RecordingStream, prefix: str, traj: Trajectory, *, col
                 colour = _MEASURED
             else:
                 colour = _JOINT_COLOURS[i % len(_JOINT_COLOURS)]
-            rec.log(path, rr.SeriesLines(colors=[colour], names=[f"{tag}{name}_{i + 1}"], widths=[1.5]),
-                    static=True)
+            # Min-max aggregation when zoomed out: averaging would hide the sgn law's chattering (Fig. 4.6).
+            rec.log(path, rr.SeriesLines(colors=[colour], names=[f"{tag}{name}_{i + 1}"], widths=[1.5],
+                                         aggregation_policy="minmax"), static=True)
 
 
 def _send_saturation_states(rec: rr.RecordingStream, prefix: str, traj: Trajectory) -> None:

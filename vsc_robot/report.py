@@ -1,0 +1,406 @@
+"""PNG figures (matplotlib, Agg) from a run directory or a sweep directory.
+
+A **run directory** holds ``trajectory.npz`` (and ``metrics.json``, ``scenario.json``
+or ``scenario.toml``); :func:`report` writes the thesis' Chapter 4 panels:
+tool path in the plane (Fig. 4.2), joint angles vs desired (4.3), velocities vs
+their estimates (4.4), phase portraits of the estimates and sigma_hat (4.5),
+torques (4.6) and u with the saturation flags (4.11).
+
+A **sweep directory** holds ``summary.csv`` (one row per run: the swept scenario
+fields such as ``controller.eps``, ``status``, flattened metrics such as
+``tracking_error_max_1``); :func:`report` writes ultimate tracking error vs eps
+(log-log, with the fitted slope in the legend), vs payload, and peak torque /
+chattering (torque total variation per second) vs mu, for whichever of those
+axes the sweep has. The fitted slopes also go to ``figures/fits.json``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import tomllib
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from vsc_robot.trajectory import Trajectory  # noqa: E402
+
+FIGURES = "figures"  # subdirectory the PNGs go to
+DPI = 120
+
+# Sweep axes: the scenario field and the short metric/summary name the lead's metrics also write.
+EPS_KEYS = ("controller.eps", "eps")
+PAYLOAD_KEYS = ("plant.payload", "payload")
+MU_KEYS = ("controller.mu", "mu")
+
+
+# ----------------------------------------------------------------------------------------- entry point
+def report(path: str | Path, out_dir: str | Path | None = None) -> list[Path]:
+    """Writes the PNG figures of a run or sweep directory.
+
+    Args:
+        path: A run directory (has ``trajectory.npz``) or a sweep directory (has ``summary.csv``).
+        out_dir: Where the PNGs go (default ``path/figures``).
+
+    Returns:
+        The PNG files written, in a stable order.
+
+    Raises:
+        FileNotFoundError: ``path`` is neither a run nor a sweep directory.
+    """
+    path = Path(path)
+    out = Path(out_dir) if out_dir is not None else path / FIGURES
+    if (path / "summary.csv").is_file():
+        return sweep_report(path / "summary.csv", out)
+    if (path / "trajectory.npz").is_file():
+        return run_report(path, out)
+    raise FileNotFoundError(f"report: {path} holds neither summary.csv (sweep) nor trajectory.npz (run)")
+
+
+# ----------------------------------------------------------------------------------------- run figures
+def _load_scenario_dict(run_dir: Path) -> dict | None:
+    for name, parse in (("scenario.json", json.loads), ("scenario.toml", tomllib.loads)):
+        f = run_dir / name
+        if f.is_file():
+            return parse(f.read_text())
+    return None
+
+
+def _tool_paths(raw: dict | None, traj: Trajectory) -> tuple[np.ndarray, np.ndarray] | None:
+    """(desired, actual) tool positions (T, 3) from the scenario's arm, or None if it cannot be built."""
+    if raw is None:
+        return None
+    try:
+        from vsc_robot import build, scenario
+        from vsc_robot.plant import Plant
+
+        plant = Plant(build.plant_xml(scenario.from_dict(raw)))
+        return (plant.body_positions(traj.theta_d, ["payload"])[:, 0],
+                plant.body_positions(traj.q, ["payload"])[:, 0])
+    except Exception:  # a report must not fail because an old scenario no longer validates
+        return None
+
+
+def _title(metrics: dict, raw: dict | None, run_dir: Path) -> str:
+    name = metrics.get("name") or (raw or {}).get("name") or run_dir.name
+    parts = [str(name)]
+    for key, label in (("eps", "eps"), ("payload", "payload"), ("mu", "mu")):
+        if metrics.get(key) is not None:
+            parts.append(f"{label} = {metrics[key]:g}")
+    return ", ".join(parts)
+
+
+def _joint_axes(n: int, title: str, ylabel: str):
+    fig, axes = plt.subplots(n, 1, figsize=(7, 2.3 * n + 0.6), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    fig.suptitle(title, fontsize=10)
+    for i, ax in enumerate(axes):
+        ax.set_ylabel(f"{ylabel} {i + 1}")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time (s)")
+    return fig, axes
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def _shade(ax, t: np.ndarray, flag: np.ndarray, colour: str, label: str) -> None:
+    """Shades the time intervals where ``flag`` is true."""
+    if flag.any():
+        ax.fill_between(t, 0, 1, where=flag, transform=ax.get_xaxis_transform(), color=colour, alpha=0.25,
+                        step="post", label=label, linewidth=0)
+
+
+def run_report(run_dir: str | Path, out_dir: str | Path) -> list[Path]:
+    """The Chapter 4 panels of one run (see the module docstring); returns the PNGs."""
+    run_dir, out = Path(run_dir), Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    traj = Trajectory.load(run_dir / "trajectory.npz")
+    metrics = json.loads((run_dir / "metrics.json").read_text()) if (run_dir / "metrics.json").is_file() else {}
+    raw = _load_scenario_dict(run_dir)
+    title = _title(metrics, raw, run_dir)
+    t, n = traj.t, traj.n_joints
+    slopes = np.ones(n)
+    if raw and "controller" in raw and "surface_slope" in raw["controller"]:
+        slopes = np.asarray(raw["controller"]["surface_slope"], float).reshape(-1)[:n]
+    written = []
+
+    tool = _tool_paths(raw, traj)
+    if tool is not None:
+        desired, actual = tool
+        fig, ax = plt.subplots(figsize=(5.5, 5))
+        ax.plot(desired[:, 0], desired[:, 2], "k-", lw=1.2, label="desired")
+        ax.plot(actual[:, 0], actual[:, 2], "C0--", lw=1.2, label="actual")
+        ax.plot(*desired[0, [0, 2]], "gs", label="S: start")
+        ax.plot(*desired[-1, [0, 2]], "rD", label="D: destination")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("horizontal displacement x (m)")
+        ax.set_ylabel("vertical displacement z (m)")
+        ax.set_title(f"Fig 4.2 tool path\n{title}", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        written.append(_save(fig, out / "fig4_2_tool_path.png"))
+
+    fig, axes = _joint_axes(n, f"Fig 4.3 joint angles (solid desired, dashed actual)\n{title}", "theta (rad)")
+    for i, ax in enumerate(axes):
+        ax.plot(t, traj.theta_d[:, i], "k-", lw=1.2, label="theta_d")
+        ax.plot(t, traj.q[:, i], "C0--", lw=1.2, label="theta")
+    axes[0].legend(fontsize=8)
+    written.append(_save(fig, out / "fig4_3_joint_angles.png"))
+
+    fig, axes = _joint_axes(n, f"Fig 4.4 velocities and their estimates\n{title}", "rad/s, joint")
+    for i, ax in enumerate(axes):
+        ax.plot(t, traj.theta_d_dot[:, i], "k-", lw=1.2, label="desired")
+        ax.plot(t, traj.qd[:, i], "C0--", lw=1.2, label="actual")
+        ax.plot(t, traj.qd_hat[:, i], "C3:", lw=1.0, label="estimate")
+        _clip_to_late(ax, t, np.column_stack([traj.theta_d_dot[:, i], traj.qd[:, i]]))
+    axes[0].legend(fontsize=8)
+    written.append(_save(fig, out / "fig4_4_velocities.png"))
+
+    fig, (ax_p, ax_s) = plt.subplots(1, 2, figsize=(11, 4.5))
+    fig.suptitle(f"Fig 4.5 phase portraits of the estimates, sliding variable\n{title}", fontsize=10)
+    styles = ["-", "--", ":", "-."]
+    for i in range(n):
+        ax_p.plot(traj.e1_hat[:, i], traj.e2_hat[:, i], f"C{i}{styles[i % 4]}", lw=1.0,
+                  label=f"(e1_hat, e2_hat) joint {i + 1}")
+    for i in reversed(range(n)):  # joint 1 on top: its reaching phase is the interesting part
+        ax_s.plot(t, traj.sigma_hat[:, i], f"C{i}", lw=0.8, alpha=0.85, label=f"sigma_hat {i + 1}")
+    # The sliding lines sigma_hat = m e1_hat + e2_hat = 0.
+    lim = np.array(ax_p.get_xlim())
+    for i in range(n):
+        ax_p.plot(lim, -slopes[i] * lim, color=f"C{i}", lw=0.6, alpha=0.5)
+    ax_p.set_xlim(lim)
+    _zoom_phase(ax_p, traj)
+    ax_p.set_xlabel("e1_hat (rad)")
+    ax_p.set_ylabel("e2_hat (rad/s)")
+    ax_p.grid(alpha=0.3)
+    ax_p.legend(fontsize=8)
+    ax_s.set_xlabel("time (s)")
+    ax_s.set_ylabel("sigma_hat (rad/s)")
+    ax_s.set_yscale("symlog", linthresh=1e-3)
+    ax_s.grid(alpha=0.3)
+    ax_s.legend(fontsize=8)
+    written.append(_save(fig, out / "fig4_5_phase_portraits.png"))
+
+    fig, axes = _joint_axes(n, f"Fig 4.6 applied torques\n{title}", "tau (N m)")
+    for i, ax in enumerate(axes):
+        ax.plot(t, traj.tau[:, i], f"C{i}", lw=0.8)
+    written.append(_save(fig, out / "fig4_6_torques.png"))
+
+    fig, axes = _joint_axes(n, f"Fig 4.11 control input u (shaded: saturation active)\n{title}", "u (rad/s^2)")
+    for i, ax in enumerate(axes):
+        ax.plot(t, traj.u[:, i], f"C{i}", lw=0.8, label="u")
+        _shade(ax, t, traj.sat_a[:, i], "tab:orange", "sat(m e2 + F01) active")
+        _shade(ax, t, traj.sat_b[:, i], "tab:purple", "sat(rho + beta) active")
+        if traj.sat_a[:, i].any() or traj.sat_b[:, i].any():
+            ax.legend(fontsize=8)
+    written.append(_save(fig, out / "fig4_11_u.png"))
+    return written
+
+
+def _clip_to_late(ax, t: np.ndarray, true_signals: np.ndarray) -> None:
+    """Y limits from the true signals, so an estimate's brief peaking does not flatten the plot."""
+    lo, hi = float(true_signals.min()), float(true_signals.max())
+    pad = 0.15 * (hi - lo) if hi > lo else 0.1
+    ax.set_ylim(lo - pad, hi + pad)
+
+
+def _zoom_phase(ax, traj: Trajectory) -> None:
+    """Frames the slow part of the portraits (1-99th percentiles over time), like the thesis' Fig. 4.5."""
+    e1 = traj.e1_hat.reshape(-1)
+    e2 = traj.e2_hat.reshape(-1)
+    (x0, x1), (y0, y1) = np.percentile(e1, [1, 99]), np.percentile(e2, [1, 99])
+    px, py = 0.1 * (x1 - x0) or 1e-3, 0.1 * (y1 - y0) or 1e-3
+    ax.set_xlim(x0 - px, x1 + px)
+    ax.set_ylim(y0 - py, y1 + py)
+
+
+# --------------------------------------------------------------------------------------- sweep figures
+def read_summary(path: str | Path) -> list[dict[str, str]]:
+    """Rows of a summary.csv, values as strings."""
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _float(v) -> float:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return math.nan
+    return x
+
+
+def _ok_rows(rows: list[dict]) -> list[dict]:
+    return [r for r in rows if r.get("status", "ok") in ("ok", "")]
+
+
+def _axis_key(columns: list[str], candidates: tuple[str, ...], rows: list[dict]) -> str | None:
+    """The first candidate column that exists and takes at least two distinct numeric values."""
+    for key in candidates:
+        if key in columns:
+            vals = {_float(r[key]) for r in rows}
+            if len({v for v in vals if math.isfinite(v)}) >= 2:
+                return key
+    return None
+
+
+def _joint_metric_cols(columns: list[str], base: str) -> list[str]:
+    cols = [c for c in columns if c.startswith(base + "_") and c[len(base) + 1:].isdigit()]
+    return sorted(cols, key=lambda c: int(c.rsplit("_", 1)[1]))
+
+
+def _swept_columns(columns: list[str]) -> list[str]:
+    """Columns between ``run`` and ``status`` (how the sweep writes them), else the dotted ones."""
+    if "run" in columns and "status" in columns and columns.index("run") < columns.index("status"):
+        return columns[columns.index("run") + 1:columns.index("status")]
+    return [c for c in columns if "." in c]
+
+
+def _groups(rows: list[dict], axis: str, swept: list[str]) -> list[tuple[str, list[dict]]]:
+    """Rows split by the values of the other swept fields (one curve per combination)."""
+    others = [c for c in swept if c != axis and len({r.get(c) for r in rows}) > 1]
+    out: dict[str, list[dict]] = {}
+    for r in rows:
+        label = ", ".join(f"{c.split('.')[-1]}={r.get(c)}" for c in others)
+        out.setdefault(label, []).append(r)
+    return list(out.items())
+
+
+def fit_loglog_slope(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Least-squares fit log y = p log x + c over the positive, finite pairs.
+
+    Args:
+        x: Abscissae, shape (k,).
+        y: Ordinates, shape (k,).
+
+    Returns:
+        (p, c); (nan, nan) with fewer than two usable points.
+    """
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = np.isfinite(x) & np.isfinite(y) & (x > 0) & (y > 0)
+    if ok.sum() < 2 or len(set(x[ok])) < 2:
+        return math.nan, math.nan
+    p, c = np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)
+    return float(p), float(c)
+
+
+def sweep_fits(rows: list[dict], metric: str = "tracking_error_max") -> dict[str, float]:
+    """Log-log slopes of ``metric_<i>`` vs eps per joint (and per group of other swept fields).
+
+    Returns:
+        ``{"joint 1": p1, ...}`` (keys get ``" (group)"`` appended when other fields vary); empty
+        if the sweep has no eps axis.
+    """
+    rows = _ok_rows(rows)
+    columns = list(rows[0]) if rows else []
+    axis = _axis_key(columns, EPS_KEYS, rows)
+    if axis is None:
+        return {}
+    fits = {}
+    for group, grows in _groups(rows, axis, _swept_columns(columns)):
+        x = np.array([_float(r[axis]) for r in grows])
+        for col in _joint_metric_cols(columns, metric):
+            p, _ = fit_loglog_slope(x, np.array([_float(r[col]) for r in grows]))
+            key = f"joint {col.rsplit('_', 1)[1]}" + (f" ({group})" if group else "")
+            fits[key] = p
+    return fits
+
+
+def _plot_vs(ax, rows: list[dict], axis: str, swept: list[str], col: str, marker: str, joint: str,
+             loglog_fit: bool) -> dict[str, float]:
+    fits = {}
+    for g, (group, grows) in enumerate(_groups(rows, axis, swept)):
+        pts = sorted((_float(r[axis]), _float(r[col])) for r in grows)
+        x = np.array([p[0] for p in pts])
+        y = np.array([p[1] for p in pts])
+        label = f"joint {joint}" + (f", {group}" if group else "")
+        colour = f"C{(int(joint) - 1 + 3 * g) % 10}"
+        if loglog_fit:
+            p, c = fit_loglog_slope(x, y)
+            fits[label] = p
+            ax.plot(x, y, marker, color=colour, label=f"{label}: slope {p:.2f}")
+            if math.isfinite(p):
+                xs = np.geomspace(x[x > 0].min(), x[x > 0].max(), 50)
+                ax.plot(xs, np.exp(c) * xs ** p, "-", color=colour, lw=0.8, alpha=0.7)
+        else:
+            ax.plot(x, y, marker + "-", color=colour, label=label)
+    return fits
+
+
+def sweep_report(summary_csv: str | Path, out_dir: str | Path) -> list[Path]:
+    """Sweep figures from a summary.csv (see the module docstring); returns the PNGs.
+
+    Axes that the sweep does not vary are skipped; failed runs (``status`` != ok) are left out.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    all_rows = read_summary(summary_csv)
+    rows = _ok_rows(all_rows)
+    columns = list(all_rows[0]) if all_rows else []
+    swept = _swept_columns(columns)
+    err_cols = _joint_metric_cols(columns, "tracking_error_max")
+    written: list[Path] = []
+    fits: dict[str, dict[str, float]] = {}
+    n_failed = len(all_rows) - len(rows)
+    note = f" ({n_failed} failed runs left out)" if n_failed else ""
+
+    eps = _axis_key(columns, EPS_KEYS, rows)
+    if eps and err_cols:
+        fig, ax = plt.subplots(figsize=(6.5, 4.8))
+        f = {}
+        for col in err_cols:
+            f.update(_plot_vs(ax, rows, eps, swept, col, "o", col.rsplit("_", 1)[1], loglog_fit=True))
+        fits["tracking_error_max vs eps"] = f
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("eps (s)")
+        ax.set_ylabel("ultimate tracking error max |e1| (rad)")
+        ax.set_title(f"Ultimate tracking error vs eps (log-log){note}", fontsize=10)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8)
+        written.append(_save(fig, out / "sweep_error_vs_eps.png"))
+
+    payload = _axis_key(columns, PAYLOAD_KEYS, rows)
+    if payload and err_cols:
+        fig, ax = plt.subplots(figsize=(6.5, 4.8))
+        for col in err_cols:
+            _plot_vs(ax, rows, payload, swept, col, "o", col.rsplit("_", 1)[1], loglog_fit=False)
+        ax.set_yscale("log")
+        ax.set_xlabel("true payload (kg)")
+        ax.set_ylabel("ultimate tracking error max |e1| (rad)")
+        ax.set_title(f"Ultimate tracking error vs payload{note}", fontsize=10)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8)
+        written.append(_save(fig, out / "sweep_error_vs_payload.png"))
+
+    mu = _axis_key(columns, MU_KEYS, rows)
+    torque_cols = _joint_metric_cols(columns, "peak_torque")
+    tv_cols = _joint_metric_cols(columns, "torque_total_variation_per_s")
+    if mu and (torque_cols or tv_cols or err_cols):
+        panels = [(c, "peak |tau| (N m)") for c in [torque_cols] if c] + \
+                 [(c, "torque total variation (N m / s)") for c in [tv_cols] if c] + \
+                 [(c, "max |e1| (rad)") for c in [err_cols] if c]
+        fig, axes = plt.subplots(len(panels), 1, figsize=(6.5, 3 * len(panels) + 0.5), sharex=True, squeeze=False)
+        for ax, (cols, ylabel) in zip(axes[:, 0], panels):
+            for col in cols:
+                _plot_vs(ax, rows, mu, swept, col, "o", col.rsplit("_", 1)[1], loglog_fit=False)
+            ax.set_ylabel(ylabel)
+            ax.set_yscale("log")
+            ax.grid(alpha=0.3, which="both")
+            ax.legend(fontsize=8)
+        axes[0, 0].set_title(f"Peak torque and chattering vs mu (boundary layer){note}", fontsize=10)
+        axes[-1, 0].set_xlabel("mu")
+        axes[-1, 0].set_xscale("log")
+        written.append(_save(fig, out / "sweep_torque_vs_mu.png"))
+
+    (out / "fits.json").write_text(json.dumps(fits, indent=2))
+    return written
