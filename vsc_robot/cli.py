@@ -79,6 +79,36 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_design(args: argparse.Namespace) -> int:
+    import json
+
+    from vsc_robot import scenario
+    from vsc_robot.design import design_report, format_design_report
+
+    s = scenario.load(args.scenario or scenario.DEFAULT_SCENARIO, overrides_from_args(args))
+    rep = design_report(s)
+    print(format_design_report(rep))
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / f"design_{s.name}.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(rep, indent=2))
+    tmp.replace(path)
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from vsc_robot.report import report
+
+    try:
+        files = report(args.path, args.out)
+    except FileNotFoundError as exc:
+        raise ScenarioError(f"report: {exc}") from None
+    for f in files:
+        print(f"wrote {f}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``vsc-robot``."""
     parser = argparse.ArgumentParser(prog="vsc-robot", description=__doc__)
@@ -94,6 +124,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs", type=Path, help="output root (default: runs/)")
     p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
     p.set_defaults(func=cmd_run)
+
+    from vsc_robot.sweep import register_cli as register_sweep
+
+    register_sweep(sub)
+
+    p = sub.add_parser("design", help="compute and print the controller design of a scenario (JSON too)")
+    _add_scenario_args(p)
+    p.add_argument("--out", default=Path("runs"), type=Path, help="where design_<name>.json goes (default: runs/)")
+    p.set_defaults(func=cmd_design)
+
+    p = sub.add_parser("report", help="PNG figures of a run or sweep directory")
+    p.add_argument("path", type=Path, help="a run directory (runs/<name>) or a sweep directory")
+    p.add_argument("--out", type=Path, default=None, help="figure directory (default: PATH/figures)")
+    p.set_defaults(func=cmd_report)
     return parser
 
 
