@@ -49,8 +49,8 @@ def numbers(inertia: str, norm: str) -> dict[str, float]:
     return out
 
 
-def thesis_rho_violation() -> tuple[float, float]:
-    """Largest |F2 - F0_2| / rho2_thesis on fresh samples (thesis inertia, componentwise region)."""
+def thesis_rho_violation() -> tuple[float, float, float]:
+    """Largest |F_i - F0_i| / rho_i(thesis) on fresh region samples (i = 1, 2), and for joint 2 at |qd1| <= 6."""
     s = scenario.load("oh1994_two_link", {"plant.inertia": "thesis"})
     nominal = build.nominal_model(s)
     path = CosinePath.from_degrees(s.path.q0_deg, s.path.amplitude_deg, s.path.omega)
@@ -58,7 +58,17 @@ def thesis_rho_violation() -> tuple[float, float]:
     worst = design.rho_check(lambda m: build.nominal_model(s, payload=m), nominal, path, reg, np.array([0.8, 1.6]),
                              np.array([[0.0, 0.06, 0.05], [0.0, 0.1, 0.4]]), 0.0, 1.2, 2000, 8,
                              np.random.default_rng(5))
-    return float(worst[0]), float(worst[1])
+    # Outside the region's velocities: large |qd1| with qd2 = 0 (the thesis' rho has no qd1^2 term).
+    rng = np.random.default_rng(6)
+    big = 0.0
+    for m in (0.0, 1.2):
+        model = build.nominal_model(s, payload=m)
+        for q in rng.uniform(-np.pi, np.pi, (300, 2)):
+            for v in (2.0, 4.0, 6.0):
+                qd = np.array([v, 0.0])
+                diff = abs(model.drift(q, qd)[1] - nominal.drift(q, qd)[1])
+                big = max(big, diff / (1.6 + 0.4 * qd[1] ** 2 + 0.1 * abs(qd[0] * qd[1])))
+    return float(worst[0]), float(worst[1]), big
 
 
 def main() -> None:
@@ -66,7 +76,7 @@ def main() -> None:
     ap.add_argument("--out", default=str(REPO_ROOT / "docs" / "design_vs_thesis.md"))
     args = ap.parse_args()
     cols = {v: numbers(*v) for v in VARIANTS}
-    w1, w2 = thesis_rho_violation()
+    w1, w2, w_big = thesis_rho_violation()
     head = "| quantity | thesis | " + " | ".join(f"{i} / {n}" for i, n in VARIANTS) + " |"
     rows = [head, "|" + "---|" * (2 + len(VARIANTS))]
     for k, t in THESIS.items():
@@ -75,7 +85,7 @@ def main() -> None:
                 + " | ".join(f"{cols[v]['_worst']:.3f}" for v in VARIANTS) + " |")
     table = "\n".join(rows)
     text = Path(REPO_ROOT / "docs" / "design_vs_thesis.template.md").read_text()
-    text = text.replace("{{TABLE}}", table).replace("{{W1}}", f"{w1:.2f}").replace("{{W2}}", f"{w2:.2f}")
+    text = text.replace("{{TABLE}}", table).replace("{{W1}}", f"{w1:.2f}").replace("{{W2}}", f"{w2:.2f}").replace("{{WBIG}}", f"{w_big:.1f}")
     Path(args.out).write_text(text)
     print(text)
 
