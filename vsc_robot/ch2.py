@@ -166,7 +166,7 @@ class Ch2SimSpec:
         duration: T, s (> 0).
         control_dt: Control period, s; a whole multiple of plant.physics_dt, 0 = equal to it.
         max_abs_velocity: Divergence guard on |x2|, rad/s (> 0).
-        final_window: Length of the final window for ``final_max_abs_x``, s (> 0, <= duration).
+        final_window: Length of the final window for ``final_max_abs_x``, s (> 0; at most the duration is used).
     """
 
     duration: float = 6.0
@@ -285,8 +285,7 @@ def validate_ch2(s: Ch2Scenario) -> Ch2Scenario:
         _check(abs(ratio - round(ratio)) < 1e-9 * max(1.0, ratio) and round(ratio) >= 1, "sim.control_dt",
                f"a whole multiple of plant.physics_dt = {s.plant.physics_dt:g} s", si.control_dt)
     _check(si.max_abs_velocity > 0, "sim.max_abs_velocity", "> 0 rad/s", si.max_abs_velocity)
-    _check(0 < si.final_window <= si.duration, "sim.final_window", f"in (0, sim.duration = {si.duration:g}] s",
-           si.final_window)
+    _check(si.final_window > 0, "sim.final_window", "> 0 s (clipped to sim.duration)", si.final_window)
     return s
 
 
@@ -559,14 +558,16 @@ def run_ch2(path_or_scenario=None, out_dir: str | Path | None = None, *, overrid
 
 
 def write_ch2_recording(path: Path, s: Ch2Scenario, trajs: dict) -> None:
-    """All designs and eps in one .rrd, entity ``ch2/eps=<eps>/<design>/<signal>``, via send_columns."""
+    """All designs and eps in one .rrd, entity ``ch2/eps_<eps>/<design>/<signal>``, via send_columns."""
     import rerun as rr
+
+    from vsc_robot.recording import TIMELINE, sim_time_ns
 
     rec = rr.RecordingStream("vsc_robot_ch2", recording_id=s.name)
     rec.save(str(path))
     for (design, eps), tr in trajs.items():
-        base = f"ch2/{eps_key(eps)}/{design}"
-        idx = [rr.TimeColumn("time", duration=tr.t)]
+        base = f"ch2/eps_{eps:g}/{design}"
+        idx = [rr.TimeColumn(TIMELINE, duration=sim_time_ns(tr.t).astype("timedelta64[ns]"))]
         for name, arr in (("x1", tr.q[:, 0]), ("x2", tr.qd[:, 0]), ("x1_hat", tr.e1_hat[:, 0]),
                           ("x2_hat", tr.e2_hat[:, 0]), ("sigma_hat", tr.sigma_hat[:, 0]), ("u", tr.u[:, 0])):
             rec.send_columns(f"{base}/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(arr)))
