@@ -298,8 +298,30 @@ def execute_one(s: Scenario, runs_dir: str, name: str, record: bool) -> Outcome:
                    time.perf_counter() - t0, res.n_steps)
 
 
+_WARM_ENV = "VSC_ROBOT_SWEEP_WARM_PRELOAD"
+
+
+def warm_up() -> None:
+    """Imports the run modules and runs a 10-step default scenario, so that lazy work done once
+    per process (numba cache loading, MJCF schema parsing) is out of the way.
+
+    Best effort: a failure here is left for the real runs to report.
+    """
+    import tempfile
+
+    from vsc_robot import scenario
+    from vsc_robot.run import run
+
+    try:
+        s = scenario.load(scenario.DEFAULT_SCENARIO, {"sim.duration": 1e-3, "sim.window": [0.0, 1e-3]})
+        with tempfile.TemporaryDirectory() as tmp:
+            run(s, tmp, record=False)
+    except Exception:  # noqa: BLE001 - warm-up only
+        pass
+
+
 def _warm_worker() -> None:
-    # Import the heavy modules once per worker, not in the first run's timing.
+    # Spawned workers (no forkserver) import the heavy modules before their first task.
     import vsc_robot.run  # noqa: F401
 
 
@@ -383,10 +405,16 @@ def _local_map(tasks: list[PlannedRun], runs_dir: Path, record: bool, workers: i
     method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
     ctx = mp.get_context(method)
     if method == "forkserver":
-        ctx.set_forkserver_preload(["vsc_robot.run"])
+        # The forkserver imports this module; with _WARM_ENV set it also runs warm_up() there once,
+        # so every worker forked from it starts warm (a no-op if the server already runs).
+        ctx.set_forkserver_preload(["vsc_robot.sweep"])
+        os.environ[_WARM_ENV] = "1"
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_warm_worker)
     try:
-        futures = {pool.submit(execute_one, t.scenario, str(runs_dir), t.name, record): t for t in tasks}
+        try:
+            futures = {pool.submit(execute_one, t.scenario, str(runs_dir), t.name, record): t for t in tasks}
+        finally:
+            os.environ.pop(_WARM_ENV, None)  # the server and workers have started by now
         for fut in as_completed(futures):
             t = futures[fut]
             try:
@@ -704,3 +732,7 @@ def register_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPar
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=cmd_sweep)
     return p
+
+
+if os.environ.get(_WARM_ENV) == "1" and __name__ == "vsc_robot.sweep":
+    warm_up()  # in the forkserver's preload (see _local_map)

@@ -1,0 +1,91 @@
+"""Sweep throughput vs the single-run step rate and the bare ``mj_step`` rate, measured in one process.
+
+A 16-run two-link sweep (4 payloads x 4 eps) on the local process pool, with and without
+recordings. Prints closed-loop steps per second over all runs, the cost per run-step, and
+its ratios to the bare MuJoCo step and to a single run executed here. Target: sweep cost
+per run-step <= 2x the bare mj_step cost on 2 cores.
+
+    python scripts/bench_sweep.py                  # both variants
+    python scripts/bench_sweep.py --no-recording   # skip the recording variant
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from vsc_robot import scenario, sweep
+from vsc_robot.build import plant_xml
+from vsc_robot.plant import bare_step_cost_us
+from vsc_robot.run import run
+
+BASE = scenario.SCENARIO_DIR / "oh1994_two_link.toml"
+GRID = [("plant.payload", [0.0, 0.4, 0.8, 1.2]), ("controller.eps", [0.02, 0.01, 0.005, 0.0025])]
+
+
+def bench_sweep(out: Path, label: str, overrides: dict, parallel: int, record: bool, bare_us: float,
+                single_us: float) -> None:
+    res = sweep.sweep(BASE, grid=GRID, overrides=overrides, out_root=out, name=label.replace(", ", "_").replace(" ", "_"), parallel=parallel,
+                      record=record, progress=False)
+    if res.n_failed:
+        reasons = sorted({o.reason for o in res.outcomes if o.status != "ok"})
+        print(f"{label}: {res.n_failed}/{len(res.outcomes)} runs failed ({'; '.join(reasons)[:200]}); "
+              "figures below cover the ok runs only")
+    steps = res.n_steps
+    if not steps:
+        print(f"{label}: no run completed")
+        return
+    per_step_us = res.wall_time_s / steps * 1e6
+    sim_s = sum(o.wall_time_s for o in res.outcomes)
+    worker_s = sum(o.total_time_s for o in res.outcomes)
+    print(f"{label}: {len(res.outcomes)} runs, {steps} steps in {res.wall_time_s:.2f} s wall "
+          f"({parallel} workers) -> {steps / res.wall_time_s:,.0f} steps/s, {per_step_us:.2f} us per run-step")
+    print(f"    per run-step / bare mj_step = {per_step_us / bare_us:.2f}x   (target <= 2x)")
+    print(f"    per run-step / single-run step = {per_step_us / single_us:.2f}x   (ideal 1/{parallel} = "
+          f"{1 / parallel:.2f}x)")
+    print(f"    per-run overhead outside the closed loop: {(worker_s - sim_s) / len(res.outcomes) * 1e3:.0f} ms "
+          f"(build, metrics, trajectory/recording writes); sweep start-up and idle: "
+          f"{res.wall_time_s - worker_s / parallel:.2f} s")
+    print(f"    worker time in the closed loop: {sim_s / worker_s:.0%} (rest: build, metrics, writes); "
+          f"worker busy / (wall x workers) = {worker_s / (res.wall_time_s * parallel):.0%} "
+          "(rest: pool start-up, imports, scheduling)")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=float, default=1.0, help="simulated time per run, s (default 1.0)")
+    ap.add_argument("--parallel", type=int, default=0, help="worker processes (default: one per core)")
+    ap.add_argument("--no-recording", action="store_true", help="only the variant without recordings")
+    args = ap.parse_args()
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    parallel = args.parallel or cores
+    overrides = {"sim.duration": args.duration, "sim.window": [min(1.0, args.duration / 2), args.duration]}
+    t_start = time.perf_counter()
+    load0 = os.getloadavg()[0]
+
+    s = scenario.load(BASE, overrides)
+    bare_us = bare_step_cost_us(plant_xml(s))
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        run(s, tmp / "warm", record=False)  # imports and caches out of the timing
+        res = run(s, tmp / "single", record=False)
+        single_us = res.wall_time_s / res.n_steps * 1e6
+        print(f"machine: {cores} cores; {len(GRID[0][1]) * len(GRID[1][1])}-run sweep, T = {args.duration:g} s "
+              f"per run, physics_dt = control_dt = {s.control_dt:g} s")
+        print(f"bare mj_step:   {bare_us:.2f} us/step ({1e6 / bare_us:,.0f} steps/s)")
+        print(f"single run:     {single_us:.2f} us/step ({1e6 / single_us:,.0f} steps/s) = {single_us / bare_us:.2f}x "
+              "bare (closed loop only, this process)")
+        bench_sweep(tmp, "sweep, no recording", overrides, parallel, False, bare_us, single_us)
+        if not args.no_recording:
+            bench_sweep(tmp, "sweep, recording", overrides, parallel, True, bare_us, single_us)
+    print(f"(benchmark took {time.perf_counter() - t_start:.0f} s; load average {os.getloadavg()[0]:.1f} "
+          f"at the start {load0:.1f}: other processes share these cores, compare ratios from one invocation)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
