@@ -27,6 +27,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import NullFormatter  # noqa: E402
 
 from vsc_robot.trajectory import Trajectory  # noqa: E402
 
@@ -318,12 +319,17 @@ def sweep_fits(rows: list[dict], metric: str = "tracking_error_max") -> dict[str
 def _plot_vs(ax, rows: list[dict], axis: str, swept: list[str], col: str, marker: str, joint: str,
              loglog_fit: bool) -> dict[str, float]:
     fits = {}
-    for g, (group, grows) in enumerate(_groups(rows, axis, swept)):
+    groups = _groups(rows, axis, swept)
+    j = int(joint) - 1
+    for g, (group, grows) in enumerate(groups):
         pts = sorted((_float(r[axis]), _float(r[col])) for r in grows)
         x = np.array([p[0] for p in pts])
         y = np.array([p[1] for p in pts])
         label = f"joint {joint}" + (f", {group}" if group else "")
-        colour = f"C{(int(joint) - 1 + 3 * g) % 10}"
+        # One colour per joint; with several groups one colour per group and one marker per joint.
+        colour = f"C{(g if len(groups) > 1 else j) % 10}"
+        if len(groups) > 1:
+            marker = "osD^v<>"[j % 7]
         if loglog_fit:
             p, c = fit_loglog_slope(x, y)
             fits[label] = p
@@ -334,6 +340,14 @@ def _plot_vs(ax, rows: list[dict], axis: str, swept: list[str], col: str, marker
         else:
             ax.plot(x, y, marker + "-", color=colour, label=label)
     return fits
+
+
+def _ticks_at_values(ax, rows: list[dict], axis: str) -> None:
+    """Log-axis ticks at the swept values (a sweep spans a decade or two: default ticks say little)."""
+    vals = sorted({v for v in (_float(r[axis]) for r in rows) if math.isfinite(v) and v > 0})
+    if 2 <= len(vals) <= 10:
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_xticks(vals, [f"{v:g}" for v in vals])
 
 
 def sweep_report(summary_csv: str | Path, out_dir: str | Path) -> list[Path]:
@@ -351,7 +365,7 @@ def sweep_report(summary_csv: str | Path, out_dir: str | Path) -> list[Path]:
     written: list[Path] = []
     fits: dict[str, dict[str, float]] = {}
     n_failed = len(all_rows) - len(rows)
-    note = f" ({n_failed} failed runs left out)" if n_failed else ""
+    note = f" ({n_failed} failed run{'s' if n_failed > 1 else ''} left out)" if n_failed else ""
 
     eps = _axis_key(columns, EPS_KEYS, rows)
     if eps and err_cols:
@@ -362,6 +376,7 @@ def sweep_report(summary_csv: str | Path, out_dir: str | Path) -> list[Path]:
         fits["tracking_error_max vs eps"] = f
         ax.set_xscale("log")
         ax.set_yscale("log")
+        _ticks_at_values(ax, rows, eps)
         ax.set_xlabel("eps (s)")
         ax.set_ylabel("ultimate tracking error max |e1| (rad)")
         ax.set_title(f"Ultimate tracking error vs eps (log-log){note}", fontsize=10)
@@ -400,6 +415,7 @@ def sweep_report(summary_csv: str | Path, out_dir: str | Path) -> list[Path]:
         axes[0, 0].set_title(f"Peak torque and chattering vs mu (boundary layer){note}", fontsize=10)
         axes[-1, 0].set_xlabel("mu")
         axes[-1, 0].set_xscale("log")
+        _ticks_at_values(axes[-1, 0], rows, mu)
         written.append(_save(fig, out / "sweep_torque_vs_mu.png"))
 
     (out / "fits.json").write_text(json.dumps(fits, indent=2))
