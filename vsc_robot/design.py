@@ -33,6 +33,7 @@ or the Euclidean norm, sigma = m e1 + e2 (spec: V(e1) = sum e1_i^2).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import time
@@ -540,6 +541,8 @@ def design_for_scenario(s, nominal: NominalModel, path: CosinePath,
         return nominal if m == s.nominal.payload else build.nominal_model(s, payload=m)
 
     gamma = np.asarray(s.controller.gamma, float) if s.controller.gamma else None
+    options = dataclasses.replace(options, config_domain=s.controller.design_domain,
+                                  margin=s.controller.design_margin)
     return synthesize(model_at, nominal, path, payload_nominal=s.nominal.payload,
                       payload_min=s.nominal.payload_min, payload_max=s.nominal.payload_max,
                       region=scenario_region(s), gamma=gamma, seed=s.seed, options=options)

@@ -114,6 +114,9 @@ class ControllerSpec:
         nominal_projection: ``"radial"`` (evaluate F0 at the projection of e_hat onto
             Omega_s) or ``"none"``.
         gamma: gamma of beta = (I - N)^-1 (N k_s + gamma), used when beta is computed.
+        design_domain: Configurations N is bounded over when computed: ``"limits"`` (all, within the
+            joint ranges) or ``"region"`` (theta_d(t) + e1 with e in Omega_r: less conservative).
+        design_margin: Relative safety margin on computed N, rho, k_s and saturation levels (>= 0).
     """
 
     eps: float = 0.005
@@ -137,6 +140,8 @@ class ControllerSpec:
     projection_cz: float = 0.5
     nominal_projection: str = "radial"
     gamma: Vec = ()
+    design_domain: str = "limits"
+    design_margin: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -350,8 +355,6 @@ def validate(s: Scenario) -> Scenario:
            c.projection_cz)
     _check(c.nominal_projection in ("radial", "none"), "controller.nominal_projection", "'radial' or 'none'",
            c.nominal_projection)
-    for name in ("sat_a_min", "sat_a_max", "sat_b_min", "sat_b_max", "beta", "rho_const"):
-        pass
     if c.sat_a_min and c.sat_a_max:
         _check(all(a <= b for a, b in zip(c.sat_a_min, c.sat_a_max)), "controller.sat_a_max",
                ">= controller.sat_a_min per joint", list(c.sat_a_max))
@@ -361,6 +364,9 @@ def validate(s: Scenario) -> Scenario:
         _check(all(a >= 0 for a in c.sat_b_min), "controller.sat_b_min", ">= 0 per joint", list(c.sat_b_min))
     _check(all(b >= 0 for b in c.beta), "controller.beta", ">= 0 per joint", list(c.beta))
     _check(all(g > 0 for g in c.gamma), "controller.gamma", "> 0 per joint", list(c.gamma))
+    _check(c.design_domain in ("limits", "region"), "controller.design_domain", "'limits' or 'region'",
+           c.design_domain)
+    _check(c.design_margin >= 0, "controller.design_margin", ">= 0", c.design_margin)
     i = s.initial
     if isinstance(i.e_hat0, str):
         _check(i.e_hat0 in ("zero", "matched"), "initial.e_hat0", "'zero', 'matched' or a list of 2n numbers",
