@@ -259,3 +259,40 @@ def test_dask_executor_on_a_local_cluster_gives_the_local_table(tmp_path):
     assert (tmp_path / "dask" / "d" / "summary.csv").read_text() == (tmp_path / "local" / "d" / "summary.csv").read_text()
     for o in res.outcomes:
         assert (tmp_path / "dask" / "d" / "runs" / o.name / "metrics.json").is_file()
+
+
+# --------------------------------------------------------------------------- recordings
+
+
+def test_recorded_sweep_writes_run_recordings_and_an_overlay_of_the_ok_runs(tmp_path):
+    pa = pytest.importorskip("pyarrow")
+    from rerun.chunk import RrdReader
+
+    from vsc_robot.trajectory import Trajectory
+
+    res = sweep.sweep(BASE, grid=[("sim.max_abs_velocity", [1000.0, 0.01, 500.0])], overrides=SHORT,
+                      out_root=tmp_path, name="rec", parallel=1, record=True, progress=False)
+    assert [o.status for o in res.outcomes] == ["ok", "failed", "ok"]
+    d = tmp_path / "rec"
+    for o in res.outcomes:
+        assert (d / "runs" / o.name / "recording.rrd").is_file() == (o.status == "ok")
+    e1: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for chunk in RrdReader(d / "sweep.rrd").stream().to_chunks():
+        path = chunk.entity_path.lstrip("/")
+        if chunk.is_static or not path.endswith("joints/1/e1"):
+            continue
+        rb = chunk.to_record_batch()
+        t_ns = rb.column("sim_time").cast(pa.int64()).to_numpy()
+        vals = pa.compute.list_flatten(rb.column("Scalars:scalars")).to_numpy()
+        old = e1.get(path, (np.empty(0, np.int64), np.empty(0)))
+        e1[path] = (np.concatenate([old[0], t_ns]), np.concatenate([old[1], vals]))
+    assert len(e1) == 2  # the two ok runs, not the failed one
+    assert not any("0.01" in p for p in e1)
+    # The overlay carries each run's own tracking error (a sample of it, at the right times).
+    for o in (res.outcomes[0], res.outcomes[2]):
+        traj = Trajectory.load(d / "runs" / o.name / "trajectory.npz")
+        label = o.name.split("__", 1)[1]
+        (path,) = [p for p in e1 if f"runs/{label}/" in p]  # labels without dots: no escaping
+        t_ns, vals = e1[path]
+        idx = np.searchsorted(np.round(traj.t * 1e9).astype(np.int64), t_ns)
+        np.testing.assert_allclose(vals, traj.e1[idx, 0], rtol=0, atol=1e-12)

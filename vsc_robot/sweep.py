@@ -563,30 +563,31 @@ def format_table(rows: list[dict], fields: list[str], wide: bool = False) -> str
     return "\n".join(lines)
 
 
-def _write_overlay(sweep_dir: Path, planned: list[PlannedRun], outcomes: list[Outcome]) -> Path | None:
+def _write_overlay(sweep_dir: Path, sweep_name: str, planned: list[PlannedRun], outcomes: list[Outcome]) -> Path | None:
     """sweep.rrd with every ok run overlaid, if the recording module provides it."""
-    try:
-        from vsc_robot import recording
-    except ImportError:
-        return None
+    from vsc_robot import recording
+    from vsc_robot.metrics import flatten
+    from vsc_robot.trajectory import Trajectory
+
     writer = getattr(recording, "write_sweep_recording", None)
     if writer is None:
         return None
-    from vsc_robot.trajectory import Trajectory
-
     runs = []
     for p, o in zip(planned, outcomes):
         npz = sweep_dir / "runs" / p.name / "trajectory.npz"
         if o.status == "ok" and npz.is_file():
-            label = ",".join(f"{k.split('.')[-1]}={v:g}" if isinstance(v, float) else f"{k.split('.')[-1]}={v}"
-                             for k, v in p.point.items()) or p.name
-            runs.append((label, Trajectory.load(npz), o.metrics))
+            # Run names are unique and share the base name: the rest is a unique, short label.
+            label = p.name.split("__", 1)[-1]
+            flat = flatten(o.metrics)
+            info = {**p.point, **{k: v for k, v in flat.items() if any(
+                k == m or (k.startswith(m + "_") and k[len(m) + 1:].isdigit()) for m in PRINT_METRICS)}}
+            runs.append((label, Trajectory.load(npz), info))
     if not runs:
         return None
     path = sweep_dir / "sweep.rrd"
     tmp = sweep_dir / f".sweep.tmp-{os.getpid()}.rrd"
     try:
-        writer(tmp, runs)
+        writer(tmp, runs, name=sweep_name)
         os.replace(tmp, path)
     finally:
         if tmp.exists():
@@ -683,7 +684,7 @@ def sweep(scenario_path: str | Path, *, grid: list[tuple[str, list[Any]]] | None
     columns, rows = summary_rows(planned, ordered)
     write_summary_csv(sweep_dir / "summary.csv", columns, rows)
     if record:
-        _write_overlay(sweep_dir, planned, ordered)
+        _write_overlay(sweep_dir, sweep_name, planned, ordered)
     return SweepResult(sweep_name, sweep_dir, tuple(f for f, _ in spec_grid), rows, ordered, len(todo),
                        len(planned) - len(todo), time.perf_counter() - t0)
 
