@@ -33,7 +33,6 @@ or the Euclidean norm, sigma = m e1 + e2 (spec: V(e1) = sum e1_i^2).
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 import time
@@ -522,14 +521,15 @@ def scenario_region(s) -> Region:
 
 
 def design_for_scenario(s, nominal: NominalModel, path: CosinePath,
-                        options: DesignOptions = DesignOptions()) -> Design:
+                        options: DesignOptions | None = None) -> Design:
     """The design of a scenario: its payload range, region, gamma and seed; models via build.nominal_model.
 
     Args:
         s: The scenario (vsc_robot.scenario.Scenario).
         nominal: Its nominal model.
         path: Its desired path.
-        options: Sampling effort and margin.
+        options: Sampling effort and margin; None: the defaults with the scenario's
+            ``controller.design_domain`` and ``controller.design_margin``.
 
     Returns:
         The design.
@@ -541,8 +541,8 @@ def design_for_scenario(s, nominal: NominalModel, path: CosinePath,
         return nominal if m == s.nominal.payload else build.nominal_model(s, payload=m)
 
     gamma = np.asarray(s.controller.gamma, float) if s.controller.gamma else None
-    options = dataclasses.replace(options, config_domain=s.controller.design_domain,
-                                  margin=s.controller.design_margin)
+    if options is None:
+        options = DesignOptions(config_domain=s.controller.design_domain, margin=s.controller.design_margin)
     return synthesize(model_at, nominal, path, payload_nominal=s.nominal.payload,
                       payload_min=s.nominal.payload_min, payload_max=s.nominal.payload_max,
                       region=scenario_region(s), gamma=gamma, seed=s.seed, options=options)
@@ -588,7 +588,7 @@ def design_to_dict(d: Design) -> dict:
     return out
 
 
-def design_report(s, options: DesignOptions = DesignOptions()) -> dict:
+def design_report(s, options: DesignOptions | None = None) -> dict:
     """Builds the scenario's nominal model and path, synthesizes the design, returns a JSON-able report.
 
     Args:
