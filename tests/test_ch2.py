@@ -165,3 +165,44 @@ def test_same_scenario_same_result():
     a, b = ch2.run_ch2(s), ch2.run_ch2(s)
     for k in a.trajectories:
         np.testing.assert_array_equal(a.trajectories[k].u, b.trajectories[k].u)
+
+
+# --------------------------------------------------------------------------- Chapter 2's law on the arm
+
+
+@pytest.fixture(scope="module")
+def arm(tmp_path_factory):
+    return ch2.compare_arm("oh1994_two_link", tmp_path_factory.mktemp("arm"), numbers="thesis")
+
+
+def test_ch2_margin_on_the_arm_from_2_32(arm):
+    a = arm["alpha1"]
+    # Closed form with the thesis' N (largest row sum 0.57 + 0.19), k_s = 103.5 and 2 alpha2 = 1.5.
+    assert a["k"] == pytest.approx(0.76) and a["k_s"] == pytest.approx(103.5)
+    assert a["from_2_32"] == pytest.approx((0.76 * 103.5 + 1.5) / (1 - 0.76))
+
+
+def test_ch4_design_is_less_conservative_than_ch2_on_the_arm(arm):
+    r = arm["runs"]
+    for ch2_label in ("ch2_thesis", "ch2_2_32"):
+        c2, c4 = r[ch2_label], r["ch4"]
+        for i in range(2):
+            assert c4["switching_gain_max"][i] < c2["switching_gain_min"][i]
+            assert c4["peak_torque"][i] < 0.5 * c2["peak_torque"][i], (ch2_label, i)
+            assert c4["torque_total_variation_per_s"][i] < 0.6 * c2["torque_total_variation_per_s"][i], (ch2_label, i)
+            # ... for a tracking error of the same order (both track the path).
+            assert c4["tracking_error_max"][i] < 2.0 * c2["tracking_error_max"][i] + 1e-3
+            assert c2["tracking_error_max"][i] < 0.03 and c4["tracking_error_max"][i] < 0.03
+
+
+def test_ch2_margin_from_the_computed_design_is_larger_still():
+    from vsc_robot import build, design, scenario
+    from vsc_robot.paths import CosinePath
+
+    s = scenario.load("oh1994_two_link")
+    nom = build.nominal_model(s)
+    path = CosinePath.from_degrees(s.path.q0_deg, s.path.amplitude_deg, s.path.omega)
+    d = design.design_for_scenario(s, nom, path)
+    g = ch2.ch2_arm_gain(d.N, d.k_s, d.gamma)
+    assert g.k < 1 and g.alpha1 > ch2.ch2_arm_gain(ch2.THESIS_N, ch2.THESIS_K_S, ch2.THESIS_GAMMA).alpha1
+    assert g.alpha1 > 5 * np.max(d.beta)  # far beyond Chapter 4's beta

@@ -680,3 +680,153 @@ def write_ch2_figures(out: Path, s: Ch2Scenario, trajs: dict) -> list[Path]:
         a.grid(alpha=0.3)
     save(fig, "fig2_6_x2_eps.png")
     return paths
+
+
+# --------------------------------------------------------------------------- Chapter 2's law on the arm
+
+#: The thesis' Sec. 4.4 numbers used for the scalar bound when ``numbers="thesis"``.
+THESIS_N = ((0.06, 0.02), (0.57, 0.19))
+THESIS_K_S = (52.0, 103.5)
+THESIS_GAMMA = (0.7, 1.5)
+THESIS_CH2_ALPHA1 = 106.0  # the thesis' statement: "sat(rho_i + 106)" on both joints
+
+
+@dataclass(frozen=True)
+class Ch2ArmGain:
+    """Chapter 2's scalar switching margin for an arm, (2.30)-(2.32).
+
+    Attributes:
+        k: ||G G0^-1 - I||_inf bound, the largest row sum of N (needs k < 1, (2.30) with k_r = 1).
+        k_s: (2.33): the max-norm bound, max_i of Chapter 4's per-joint k_s_i.
+        reach_margin: 2 alpha2 of (2.32), taken as max_i gamma_i (Chapter 4's reaching margin).
+        alpha1: (k k_s + 2 alpha2) / (1 - k), the same on every joint.
+    """
+
+    k: float
+    k_s: float
+    reach_margin: float
+    alpha1: float
+
+
+def ch2_arm_gain(N, k_s, gamma) -> Ch2ArmGain:
+    """alpha1 of (2.32) from Chapter 4's per-joint design quantities (N, k_s, gamma)."""
+    from vsc_robot.normal_form import switching_margin
+
+    k = float(np.max(np.sum(np.abs(np.asarray(N, float)), axis=1)))
+    ks = float(np.max(k_s))
+    margin = float(np.max(gamma))
+    return Ch2ArmGain(k, ks, margin, switching_margin(k, ks, margin / 2.0))
+
+
+def ch2_arm_design(ch4, alpha1: float):
+    """Chapter 4's design with Chapter 2's switching term: rho_i + alpha1 instead of rho_i + beta_i.
+
+    The thesis writes Chapter 2's law on the arm in exactly Chapter 4's simulated form, with
+    sat(rho_i + 106) in place of sat(rho_i + beta_i) (Sec. 4.4), so the only change is beta ->
+    alpha1 on every joint; the saturation levels of rho + beta (its extremes over the region) shift
+    by alpha1 - beta_i. The controller is then :class:`vsc_robot.controller.SlidingModeController`.
+    """
+    shift = alpha1 - ch4.beta
+    return dataclasses.replace(ch4, beta=np.full_like(ch4.beta, alpha1), sat_b_min=ch4.sat_b_min + shift,
+                               sat_b_max=ch4.sat_b_max + shift)
+
+
+def compare_arm(path_or_scenario="oh1994_two_link", out_dir: str | Path | None = None, *,
+                overrides: dict[str, Any] | None = None, numbers: str = "thesis") -> dict:
+    """Chapter 2's scheme vs Chapter 4's on the same arm scenario (switching gains, torque, chattering, error).
+
+    Three runs of the scenario, identical but for the switching term: ``ch4`` (rho_i + beta_i),
+    ``ch2_thesis`` (rho_i + 106, the thesis' statement) and ``ch2_2_32`` (rho_i + alpha1 with alpha1
+    from (2.32)).
+
+    Args:
+        path_or_scenario: Arm scenario (path, name or :class:`vsc_robot.scenario.Scenario`).
+        out_dir: If given, writes ``out_dir/<name>_ch2_vs_ch4/{comparison.json, torque.png}``.
+        overrides: Dotted overrides of the arm scenario.
+        numbers: ``"thesis"``: Chapter 4's design as the scenario gives it and the thesis' N, k_s, gamma
+            for (2.32); ``"computed"``: everything from :func:`vsc_robot.design.design_for_scenario`.
+
+    Returns:
+        ``{"alpha1": ..., "runs": {label: {...metrics...}}}`` (JSON-serialisable).
+    """
+    from vsc_robot import metrics as metrics_mod
+    from vsc_robot import scenario as scen
+    from vsc_robot.build import build
+    from vsc_robot.controller import SlidingModeController
+    from vsc_robot.run import simulate_setup
+
+    if numbers not in ("thesis", "computed"):
+        raise ScenarioError(f"numbers: must be 'thesis' or 'computed' (got {numbers!r})")
+    if isinstance(path_or_scenario, scen.Scenario):
+        s = path_or_scenario
+        if overrides:
+            s = scen.from_dict(scen.apply_overrides(s.to_dict(), overrides))
+    else:
+        s = scen.load(path_or_scenario, overrides)
+    setup = build(s)
+    if numbers == "thesis":
+        ch4 = setup.design
+        gain = ch2_arm_gain(THESIS_N, THESIS_K_S, THESIS_GAMMA)
+    else:
+        from vsc_robot import design as design_mod
+
+        d = design_mod.design_for_scenario(s, setup.nominal, setup.path)
+        ch4 = dataclasses.replace(setup.design, beta=d.beta, rho_const=d.rho_const, rho_quad=d.rho_quad,
+                                  sat_a_min=d.sat_a_min, sat_a_max=d.sat_a_max, sat_b_min=d.sat_b_min,
+                                  sat_b_max=d.sat_b_max)
+        gain = ch2_arm_gain(d.N, d.k_s, d.gamma)
+    variants = {"ch4": ch4, "ch2_thesis": ch2_arm_design(ch4, THESIS_CH2_ALPHA1),
+                "ch2_2_32": ch2_arm_design(ch4, gain.alpha1)}
+    c = s.controller
+    runs, trajs = {}, {}
+    for label, des in variants.items():
+        ctrl = SlidingModeController(setup.nominal, setup.path, des, eps=c.eps, alpha1=c.alpha1, alpha2=c.alpha2,
+                                     control_dt=s.control_dt, switching=c.switching, mu=c.mu)
+        tr = simulate_setup(dataclasses.replace(setup, design=des, controller=ctrl))
+        m = metrics_mod.compute(tr, s)
+        trajs[label] = tr
+        runs[label] = {
+            "switching_beta": des.beta.tolist(),
+            "switching_gain_min": des.sat_b_min.tolist(),
+            "switching_gain_max": des.sat_b_max.tolist(),
+            **{k: m[k] for k in ("peak_torque", "torque_total_variation_per_s", "tracking_error_max",
+                                 "tracking_error_rms", "peak_velocity")},
+        }
+    result = {"scenario": s.name, "numbers": numbers, "window": list(s.window),
+              "alpha1": {"thesis_statement": THESIS_CH2_ALPHA1, "from_2_32": gain.alpha1, "k": gain.k,
+                         "k_s": gain.k_s, "reach_margin": gain.reach_margin},
+              "runs": runs}
+    if out_dir is not None:
+        out = Path(out_dir) / f"{s.name}_ch2_vs_ch4"
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "comparison.json").write_text(json.dumps(result, indent=2))
+        _arm_figure(out / "torque.png", trajs, result)
+    return result
+
+
+def _arm_figure(path: Path, trajs: dict, result: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colors = {"ch4": "tab:blue", "ch2_thesis": "tab:orange", "ch2_2_32": "tab:red"}
+    labels = {"ch4": "Ch. 4: rho + beta", "ch2_thesis": "Ch. 2: rho + 106 (thesis)",
+              "ch2_2_32": f"Ch. 2: rho + {result['alpha1']['from_2_32']:.0f} (2.32)"}
+    n = next(iter(trajs.values())).n_joints
+    fig, axs = plt.subplots(2, n, figsize=(5 * n, 6.5), squeeze=False)
+    for label in ("ch2_2_32", "ch2_thesis", "ch4"):
+        tr = trajs[label]
+        for i in range(n):
+            axs[0, i].plot(tr.t, tr.tau[:, i], color=colors[label], lw=0.4, label=labels[label])
+            axs[1, i].plot(tr.t, tr.e1[:, i], color=colors[label], lw=0.8, label=labels[label])
+    for i in range(n):
+        axs[0, i].set(xlabel="time (s)", ylabel=f"tau_{i + 1} (N m)", title=f"joint {i + 1}: torque")
+        axs[1, i].set(xlabel="time (s)", ylabel=f"e1_{i + 1} (rad)", title=f"joint {i + 1}: tracking error")
+        for a in axs[:, i]:
+            a.grid(alpha=0.3)
+    axs[0, 0].legend(fontsize=7, loc="upper right")
+    fig.suptitle(f"{result['scenario']}: Chapter 2's switching gain vs Chapter 4's ({result['numbers']} numbers)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
