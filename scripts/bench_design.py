@@ -36,14 +36,18 @@ def main() -> None:
         design.design_for_scenario(s, nominal, path)
         t_design = time.perf_counter() - t0
         st = build.build(s)
-        st.controller.reset(st.e_hat0)
-        t0 = time.perf_counter()
-        tr = simulate.simulate(st.plant, st.controller, q0=st.q0, qd0=st.qd0, duration=s.sim.duration,
-                               control_dt=s.control_dt)
-        t_loop = time.perf_counter() - t0
-        n_phys = (len(tr.t)) * int(round(s.control_dt / s.plant.physics_dt))
-        loop_us = t_loop / n_phys * 1e6
-        bare = bare_step_cost_us(build.plant_xml(s))
+        loops, bares = [], []
+        for rep in range(4):  # rep 0 warms up numba's cache and the allocator; best of the rest
+            st.controller.reset(st.e_hat0)
+            t0 = time.perf_counter()
+            tr = simulate.simulate(st.plant, st.controller, q0=st.q0, qd0=st.qd0, duration=s.sim.duration,
+                                   control_dt=s.control_dt)
+            t_loop = time.perf_counter() - t0
+            n_phys = (len(tr.t)) * int(round(s.control_dt / s.plant.physics_dt))
+            if rep:
+                loops.append(t_loop / n_phys * 1e6)
+                bares.append(bare_step_cost_us(build.plant_xml(s)))
+        loop_us, bare = min(loops), min(bares)
         print(f"{name:18s} {st.plant.n_joints:2d} {t_design:9.2f} {loop_us:13.1f} {bare:16.2f} "
               f"{loop_us / bare:6.1f}")
         assert np.isfinite(tr.q).all()
