@@ -266,6 +266,7 @@ def test_dask_executor_on_a_local_cluster_gives_the_local_table(tmp_path):
 
 def test_recorded_sweep_writes_run_recordings_and_an_overlay_of_the_ok_runs(tmp_path):
     pa = pytest.importorskip("pyarrow")
+    import rerun as rr
     from rerun.chunk import RrdReader
 
     from vsc_robot.trajectory import Trajectory
@@ -292,7 +293,7 @@ def test_recorded_sweep_writes_run_recordings_and_an_overlay_of_the_ok_runs(tmp_
     for o in (res.outcomes[0], res.outcomes[2]):
         traj = Trajectory.load(d / "runs" / o.name / "trajectory.npz")
         label = o.name.split("__", 1)[1]
-        (path,) = [p for p in e1 if f"runs/{label}/" in p]  # labels without dots: no escaping
+        (path,) = [p for p in e1 if p.startswith(f"runs/{rr.escape_entity_path_part(label)}/")]
         t_ns, vals = e1[path]
         idx = np.searchsorted(np.round(traj.t * 1e9).astype(np.int64), t_ns)
         np.testing.assert_allclose(vals, traj.e1[idx, 0], rtol=0, atol=1e-12)
