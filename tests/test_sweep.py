@@ -13,7 +13,6 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -93,27 +92,18 @@ def test_diverging_run_is_recorded_failed_and_the_others_finish(tmp_path, capsys
 
 # --------------------------------------------------------------------------- resume
 
-DRIVER = """
-import sys
-from vsc_robot import sweep
-
-if __name__ == "__main__":
-    sweep.sweep(sys.argv[1], grid=[("plant.payload", [0.0, 0.4, 0.8, 1.2])],
-                overrides={"sim.duration": 0.5, "sim.window": [0.1, 0.5]}, out_root=sys.argv[2], name="res",
-                parallel=1, record=False, progress=False)
-"""
-
-
 def _complete(runs_dir: Path) -> list[Path]:
     return sorted(p.parent for p in runs_dir.glob("*/metrics.json"))
 
 
 def test_interrupted_sweep_resumes_without_redoing_complete_runs(tmp_path):
-    driver = tmp_path / "driver.py"
-    driver.write_text(textwrap.dedent(DRIVER))
     out = tmp_path / "out"
     runs_dir = out / "res" / "runs"
-    proc = subprocess.Popen([sys.executable, str(driver), str(BASE), str(out)])
+    # The real command line, killed once two of its four runs are complete.
+    proc = subprocess.Popen([sys.executable, "-m", "vsc_robot.cli", "sweep", str(BASE),
+                             "--grid", "plant.payload=0:1.2:4", "--duration", "0.5", "--window", "0.1,0.5",
+                             "--out", str(out), "--name", "res", "--parallel", "1", "--no-recording", "--quiet"],
+                            stdout=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 120
         while len(_complete(runs_dir)) < 2 and proc.poll() is None and time.monotonic() < deadline:

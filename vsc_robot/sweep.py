@@ -240,6 +240,9 @@ def plan(raw: dict, grid: tuple[tuple[str, tuple[Any, ...]], ...], overrides: di
         except ScenarioError as exc:
             where = ", ".join(f"{k}={v!r}" for k, v in point.items())
             raise ScenarioError(f"{exc} [grid point {where}]") from None
+        # Name and tabulate the validated values (0 from the command line is 0.0, as in a file).
+        resolved = s.to_dict()
+        point = {k: _lookup(resolved, k) for k in point}
         runs.append(PlannedRun(run_name(base, point), point, s))
     names = [r.name for r in runs]
     if len(set(names)) != len(names):
@@ -252,6 +255,12 @@ def plan(raw: dict, grid: tuple[tuple[str, tuple[Any, ...]], ...], overrides: di
             raise ScenarioError(f"sweep.grid: two grid points give the same run name {clash!r}; "
                                 "use values that format differently")
     return runs
+
+
+def _lookup(tree: dict, dotted: str) -> Any:
+    for part in dotted.split("."):
+        tree = tree[part]
+    return tree
 
 
 # --------------------------------------------------------------------------- execution
