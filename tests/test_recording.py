@@ -110,5 +110,6 @@ def test_sweep_recording_overlays_runs(run, tmp_path):
     t_ns, vals = series[key[0]]
     np.testing.assert_array_equal(vals, traj.u[:half, 0])
     np.testing.assert_allclose(t_ns * 1e-9, traj.t[:half], rtol=0, atol=0.5e-9)
+    assert not any(k.endswith("/q_meas") for k in series)  # the overlay logs SWEEP_SIGNALS only
     with pytest.raises(ValueError, match="unique"):
         write_sweep_recording(path, [("a", traj, None), ("a", traj, None)])

@@ -64,6 +64,9 @@ _RUN_COLOURS = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [1
 MAX_FRAMES_3D = 1500  # arm frames per run: enough for smooth playback, small files
 MAX_STRIP_POINTS = 4000  # points per static path / portrait strip
 N_GHOSTS = 8  # static arm poses drawn along the run
+MAX_JOINT_VIEWS = 3  # up to this many joints: one view per joint and figure (like the thesis' subplots)
+#: Signals a sweep overlay logs by default (one view per signal and joint).
+SWEEP_SIGNALS = ("e1", "q", "qd_hat", "sigma_hat", "u", "tau")
 
 
 def signal_values(traj: Trajectory, name: str) -> np.ndarray:
@@ -97,11 +100,11 @@ def _time_col(t: np.ndarray) -> rr.TimeColumn:
 
 
 def _send_scalars(rec: rr.RecordingStream, prefix: str, traj: Trajectory, *, colour_of_joint=None,
-                  run_label: str | None = None) -> None:
-    """All scalar signals of ``traj`` under ``prefix`` + ``joints/<i>/<signal>``."""
+                  run_label: str | None = None, signals: Sequence[str] = tuple(SIGNALS)) -> None:
+    """The scalar ``signals`` of ``traj`` under ``prefix`` + ``joints/<i>/<signal>``."""
     time_col = [_time_col(traj.t)]
     tag = f"{run_label}: " if run_label else ""
-    for name in SIGNALS:
+    for name in signals:
         values = signal_values(traj, name)
         for i in range(traj.n_joints):
             path = f"{prefix}joints/{i + 1}/{name}"
@@ -185,14 +188,18 @@ def _send_ee_path(rec: rr.RecordingStream, t: np.ndarray, desired: np.ndarray, a
         strip = pts[_decimate_idx(len(pts), MAX_STRIP_POINTS)]
         rec.log(f"world/path/{name}", rr.LineStrips3D([strip], radii=[r], colors=[colour]),
                 static=True)
-    rec.log("world/path/start", rr.Points3D([desired[0]], radii=[0.008], colors=[[0, 150, 0]], labels=["S"]),
+    # Start/destination markers sized to the path, so a short path is not hidden behind them.
+    extent = float(np.ptp(np.vstack([desired, actual]), axis=0).max()) or 0.05
+    r_mark = min(0.008, 0.02 * extent)
+    rec.log("world/path/start", rr.Points3D([desired[0]], radii=[r_mark], colors=[[0, 150, 0]], labels=["S"]),
             static=True)
-    rec.log("world/path/destination", rr.Points3D([desired[-1]], radii=[0.008], colors=[[150, 0, 0]],
+    rec.log("world/path/destination", rr.Points3D([desired[-1]], radii=[r_mark], colors=[[150, 0, 0]],
                                                   labels=["D"]), static=True)
     idx = _decimate_idx(len(t), max_frames)
     rec.send_columns("world/tool", indexes=[_time_col(t[idx])],
                      columns=rr.Points3D.columns(positions=np.asarray(actual, float)[idx]))
-    rec.log("world/tool", rr.Points3D.from_fields(radii=[0.006], colors=[[31, 119, 180]]), static=True)
+    rec.log("world/tool", rr.Points3D.from_fields(radii=[min(0.006, 0.015 * extent)], colors=[[31, 119, 180]]),
+            static=True)
 
 
 def _phase_points(traj: Trajectory, i: int, slope: float) -> np.ndarray:
@@ -261,10 +268,11 @@ def _series_view(name: str, paths: list[str], ranges: Mapping[str, tuple[float, 
                               plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightBottom))
 
 
-def _signal_ranges(prefix: str, traj: Trajectory) -> dict[str, tuple[float, float]]:
+def _signal_ranges(prefix: str, traj: Trajectory, signals: Sequence[str] = tuple(SIGNALS)
+                   ) -> dict[str, tuple[float, float]]:
     """(min, max) of every logged scalar entity, so views open fitted to their data."""
     out = {}
-    for name in SIGNALS:
+    for name in signals:
         v = signal_values(traj, name)
         for i in range(traj.n_joints):
             out[f"{prefix}joints/{i + 1}/{name}"] = (float(v[:, i].min()), float(v[:, i].max()))
@@ -292,7 +300,7 @@ def run_blueprint(n_joints: int, *, has_arm: bool, has_path: bool, phase_boxes: 
     left: list = []
     if has_path:
         eye = _eye(*path_frame, oblique=False) if path_frame else None
-        left.append(rrb.Spatial3DView(name="Fig 4.2 tool path in the x-z plane (grey desired, blue actual)",
+        left.append(rrb.Spatial3DView(name="Fig 4.2 tool path, seen from -y (grey desired, blue actual)",
                                       origin="/world", contents=["+ /world/path/**", "+ /world/tool"],
                                       eye_controls=eye, line_grid=rrb.LineGrid3D(visible=False)))
     if has_arm:
@@ -300,14 +308,16 @@ def run_blueprint(n_joints: int, *, has_arm: bool, has_path: bool, phase_boxes: 
         left.append(rrb.Spatial3DView(name="Arm with payload", origin="/world", eye_controls=eye))
     left.append(rrb.TextDocumentView(name="Run", origin="/info"))
 
-    def per_joint(title: str, leaves: list[str]) -> rrb.Container:
+    def per_joint(title: str, leaves: list[str]) -> rrb.Container | rrb.View:
+        if n_joints > MAX_JOINT_VIEWS:  # many joints: one view per figure, joints overlaid
+            return _series_view(title, [f"joints/{i}/{leaf}" for i in J for leaf in leaves], ranges)
         return rrb.Vertical(*[_series_view(f"{title} {i}", [f"joints/{i}/{leaf}" for leaf in leaves], ranges)
                               for i in J],
                             name=title)
 
     col_a = [per_joint("Fig 4.3 angle", ["theta_d", "q"]), per_joint("Fig 4.4 velocity", ["theta_d_dot", "qd", "qd_hat"])]
     phase_views = []
-    if phase_boxes is not None:
+    if phase_boxes is not None and n_joints <= MAX_JOINT_VIEWS:
         for i, (c, span) in zip(J, phase_boxes):
             centre = np.array([c[0], c[1], 0.0])
             eye = rrb.EyeControls3D(position=centre + [0, 0, 1.8 * span], look_target=centre, eye_up=[0, 1, 0])
@@ -393,7 +403,7 @@ def _entity_label(label: str) -> str:
 
 
 def write_sweep_recording(path: str | Path, runs: Sequence[tuple[str, Trajectory, Mapping | None]], *,
-                          name: str = "sweep") -> None:
+                          name: str = "sweep", signals: Sequence[str] = SWEEP_SIGNALS) -> None:
     """Writes all runs of a sweep into one recording, overlaid on one ``sim_time`` timeline.
 
     Each run's scalars go under ``runs/<label>/joints/<i>/<signal>`` (same leaves as
@@ -405,7 +415,12 @@ def write_sweep_recording(path: str | Path, runs: Sequence[tuple[str, Trajectory
         runs: (label, trajectory, info) per run; ``info`` (e.g. swept values and metrics) goes into
             the ``runs/<label>/info`` text panel, or None. Labels must be unique.
         name: Recording name.
+        signals: Signals to log per run (keys of :data:`SIGNALS`; default the overlaid ones, which
+            keeps a sweep file ~2.5x smaller; each run's own recording holds them all).
     """
+    unknown = [s for s in signals if s not in SIGNALS]
+    if unknown:
+        raise ValueError(f"write_sweep_recording: signals {unknown} not in {list(SIGNALS)}")
     labels = [str(lab) for lab, _, _ in runs]
     if len(set(labels)) != len(labels):
         raise ValueError(f"write_sweep_recording: run labels must be unique, got {labels}")
@@ -423,7 +438,8 @@ def write_sweep_recording(path: str | Path, runs: Sequence[tuple[str, Trajectory
         for r, (label, traj, info) in enumerate(runs):
             colour = _RUN_COLOURS[r % len(_RUN_COLOURS)]
             prefix = f"runs/{_entity_label(label)}/"
-            _send_scalars(rec, prefix, traj, colour_of_joint=lambda i, c=colour: c, run_label=label)
+            _send_scalars(rec, prefix, traj, colour_of_joint=lambda i, c=colour: c, run_label=label,
+                          signals=signals)
             info = dict(info or {})
             table.append("| " + " | ".join([label] + [_fmt(info.get(k, "")) for k in keys]) + " |")
             rec.log(f"{prefix}info", rr.TextDocument("\n".join(f"- {k}: {_fmt(v)}" for k, v in info.items())
@@ -433,8 +449,8 @@ def write_sweep_recording(path: str | Path, runs: Sequence[tuple[str, Trajectory
         n = max(traj.n_joints for _, traj, _ in runs)
         ranges = {}
         for label, traj, _ in runs:
-            ranges.update(_signal_ranges(f"runs/{_entity_label(label)}/", traj))
-        rec.send_blueprint(sweep_blueprint(labels, n, ranges))
+            ranges.update(_signal_ranges(f"runs/{_entity_label(label)}/", traj, signals))
+        rec.send_blueprint(sweep_blueprint(labels, n, ranges, signals))
         rec.flush()
     finally:
         rec.disconnect()
@@ -444,14 +460,14 @@ def _fmt(v) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
-def sweep_blueprint(labels: Sequence[str], n_joints: int,
-                    ranges: Mapping[str, tuple[float, float]] | None = None) -> rrb.Blueprint:
+def sweep_blueprint(labels: Sequence[str], n_joints: int, ranges: Mapping[str, tuple[float, float]] | None = None,
+                    signals: Sequence[str] = SWEEP_SIGNALS) -> rrb.Blueprint:
     """Per signal and joint, one time-series view overlaying every run; the run table beside them."""
     parts = [_entity_label(lab) for lab in labels]
-    leaves = [("e1", "tracking error e1"), ("q", "angle"), ("qd_hat", "velocity estimate"),
-              ("sigma_hat", "sigma_hat"), ("u", "u"), ("tau", "torque")]
+    titles = {"e1": "tracking error e1", "q": "angle", "qd_hat": "velocity estimate", "tau": "torque"}
     cols = []
-    for leaf, title in leaves:
+    for leaf in signals:
+        title = titles.get(leaf, leaf)
         cols.append(rrb.Vertical(*[_series_view(f"{title} {i}", [f"runs/{p}/joints/{i}/{leaf}" for p in parts], ranges)
                                    for i in range(1, n_joints + 1)], name=title))
     grid = rrb.Grid(*cols, grid_columns=3)
