@@ -132,8 +132,10 @@ def _send_saturation_states(rec: rr.RecordingStream, prefix: str, traj: Trajecto
             f = flags[:, i]
             change = np.flatnonzero(np.r_[True, f[1:] != f[:-1]])
             states = np.where(f[change], "saturated", "free")
-            rec.send_columns(f"{prefix}joints/{i + 1}/saturation/{leaf}", indexes=[_time_col(traj.t[change])],
-                             columns=rr.StateChange.columns(state=states))
+            lane = f"{prefix}joints/{i + 1}/saturation/{leaf}"
+            rec.send_columns(lane, indexes=[_time_col(traj.t[change])], columns=rr.StateChange.columns(state=states))
+            rec.log(lane, rr.StateConfiguration(values=["saturated", "free"], labels=[f"sat_{leaf} on", "free"],
+                                                colors=[[220, 50, 47], [60, 60, 60]]), static=True)
 
 
 def _as_body_array(body_positions: Mapping[str, np.ndarray] | np.ndarray) -> tuple[np.ndarray, list[str]]:
