@@ -699,15 +699,18 @@ def sweep(scenario_path: str | Path, *, grid: list[tuple[str, list[Any]]] | None
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    """Handler of ``vsc-robot sweep``; returns 0 if every run is ok, 1 if some failed."""
+    """Handler of ``vsc-robot sweep``; returns 0 if every run is ok, 1 if some failed, 130 if interrupted."""
     from vsc_robot import scenario
     from vsc_robot.cli import overrides_from_args
 
     grid = [parse_grid_arg(g) for g in args.grid] if args.grid else None
-    res = sweep(args.scenario or scenario.DEFAULT_SCENARIO, grid=grid, overrides=overrides_from_args(args),
-                out_root=args.out, name=args.name, parallel=args.parallel, executor=args.executor,
-                scheduler=args.scheduler, record=False if args.no_recording else None,
-                progress=not args.quiet)
+    try:
+        res = sweep(args.scenario or scenario.DEFAULT_SCENARIO, grid=grid, overrides=overrides_from_args(args),
+                    out_root=args.out, name=args.name, parallel=args.parallel, executor=args.executor,
+                    scheduler=args.scheduler, record=False if args.no_recording else None,
+                    progress=not args.quiet)
+    except KeyboardInterrupt:
+        return 130  # sweep() said how to resume; complete runs are kept
     print(format_table(res.rows, list(res.fields), wide=args.wide))
     steps = res.n_steps
     rate = f", {steps / res.wall_time_s:.3g} steps/s" if steps else ""
