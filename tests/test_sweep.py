@@ -287,3 +287,34 @@ def test_recorded_sweep_writes_run_recordings_and_an_overlay_of_the_ok_runs(tmp_
         t_ns, vals = e1[path]
         idx = np.searchsorted(np.round(traj.t * 1e9).astype(np.int64), t_ns)
         np.testing.assert_allclose(vals, traj.e1[idx, 0], rtol=0, atol=1e-12)
+
+
+def test_a_killed_worker_loses_no_run(tmp_path, capfd):
+    import multiprocessing
+    import threading
+
+    runs_dir = tmp_path / "k" / "runs"
+    killed = []
+
+    def kill_one_worker_after_the_first_result():
+        deadline = time.monotonic() + 120
+        while not _complete(runs_dir) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        workers = multiprocessing.active_children()  # this process' pool workers
+        if workers:
+            os.kill(workers[0].pid, signal.SIGKILL)  # as if MuJoCo had crashed it
+            killed.append(workers[0].pid)
+
+    grid = [("plant.payload", [0.0, 0.4, 0.8, 1.2])]
+    over = {"sim.duration": 0.5, "sim.window": [0.1, 0.5]}
+    killer = threading.Thread(target=kill_one_worker_after_the_first_result)
+    killer.start()
+    res = sweep.sweep(BASE, grid=grid, overrides=over, out_root=tmp_path, name="k", parallel=2, record=False,
+                      progress=False)
+    killer.join()
+    assert killed
+    assert "a worker process died; retrying" in capfd.readouterr().err
+    assert res.n_failed == 0 and len(_complete(runs_dir)) == 4
+    fresh = sweep.sweep(BASE, grid=grid, overrides=over, out_root=tmp_path / "fresh", name="k", parallel=1,
+                        record=False, progress=False)
+    assert (tmp_path / "k" / "summary.csv").read_text() == (tmp_path / "fresh" / "k" / "summary.csv").read_text()

@@ -406,8 +406,6 @@ def _local_map(tasks: list[PlannedRun], runs_dir: Path, record: bool, workers: i
             on_done(execute_one(t.scenario, str(runs_dir), t.name, record))
         return
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from concurrent.futures.process import BrokenProcessPool
 
     # fork is unsafe once MuJoCo/rerun threads exist in the parent; forkserver forks workers from a
     # clean server that has the imports preloaded, so each worker starts fast and is reused for many runs.
@@ -418,23 +416,42 @@ def _local_map(tasks: list[PlannedRun], runs_dir: Path, record: bool, workers: i
         # so every worker forked from it starts warm (a no-op if the server already runs).
         ctx.set_forkserver_preload(["vsc_robot.sweep"])
         os.environ[_WARM_ENV] = "1"
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_warm_worker)
     try:
-        try:
-            futures = {pool.submit(execute_one, t.scenario, str(runs_dir), t.name, record): t for t in tasks}
-        finally:
-            os.environ.pop(_WARM_ENV, None)  # the server and workers have started by now
+        lost = _pool_map(ctx, tasks, runs_dir, record, workers, on_done)
+    finally:
+        os.environ.pop(_WARM_ENV, None)
+    if lost:
+        # A dead worker breaks the whole pool: every unfinished run is lost with it. Retry those one
+        # at a time, each in a fresh pool, so a run that crashes its worker fails alone.
+        print(f"sweep: a worker process died; retrying {len(lost)} run(s) one at a time", file=sys.stderr)
+        for t in lost:
+            if _pool_map(ctx, [t], runs_dir, record, 1, on_done):
+                on_done(Outcome(t.name, "failed", "worker process died while running it (twice)"))
+
+
+def _pool_map(ctx: Any, tasks: list[PlannedRun], runs_dir: Path, record: bool, workers: int,
+              on_done: Callable[[Outcome], None]) -> list[PlannedRun]:
+    """Runs ``tasks`` on a process pool; returns those lost to a dead worker (not reported)."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_warm_worker)
+    lost = []
+    try:
+        futures = {pool.submit(execute_one, t.scenario, str(runs_dir), t.name, record): t for t in tasks}
         for fut in as_completed(futures):
-            t = futures[fut]
             try:
                 o = fut.result()
-            except BrokenProcessPool as exc:
-                o = Outcome(t.name, "failed", f"worker process died: {exc}")
+            except BrokenProcessPool:
+                lost.append(futures[fut])
+                continue
             on_done(o)
     except BaseException:
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
+    order = {t.name: i for i, t in enumerate(tasks)}
+    return sorted(lost, key=lambda t: order[t.name])
 
 
 def _dask_map(tasks: list[PlannedRun], runs_dir: Path, record: bool, scheduler: str,
