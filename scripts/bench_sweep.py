@@ -57,7 +57,7 @@ def bench_sweep(out: Path, label: str, overrides: dict, parallel: int, record: b
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--duration", type=float, default=1.0, help="simulated time per run, s (default 1.0)")
+    ap.add_argument("--duration", type=float, default=5.0, help="simulated time per run, s (default 5.0)")
     ap.add_argument("--parallel", type=int, default=0, help="worker processes (default: one per core)")
     ap.add_argument("--no-recording", action="store_true", help="only the variant without recordings")
     args = ap.parse_args()
