@@ -183,6 +183,7 @@ class Ch2Scenario:
         name: Run name (letters, digits, ``-_.=,+``).
         seed: Seed (no random draws here; kept for the house rule).
         description: Free text.
+        kind: Scenario family, ``"ch2_peaking"`` (lets a dispatcher tell it from an arm scenario).
         eps: Observer parameters to run, s (each > 0).
         designs: Subset of ``bounded``, ``case1``, ``case2``.
     """
@@ -190,6 +191,7 @@ class Ch2Scenario:
     name: str = "oh1994_ch2_peaking"
     seed: int = 0
     description: str = ""
+    kind: str = "ch2_peaking"
     eps: tuple[float, ...] = (0.04, 0.02)
     designs: tuple[str, ...] = DESIGNS
     plant: HingePlantSpec = field(default_factory=HingePlantSpec)
@@ -245,6 +247,7 @@ def validate_ch2(s: Ch2Scenario) -> Ch2Scenario:
 
     _check(bool(re.fullmatch(r"[A-Za-z0-9_.=,+\-]+", s.name)), "name", "letters, digits and _.=,+- only", s.name)
     _check(s.seed >= 0, "seed", ">= 0", s.seed)
+    _check(s.kind == "ch2_peaking", "kind", "'ch2_peaking'", s.kind)
     _check(len(s.eps) >= 1 and all(e > 0 for e in s.eps), "eps", "a non-empty list of values > 0 s", list(s.eps))
     _check(len(s.designs) >= 1 and all(d in DESIGNS for d in s.designs) and len(set(s.designs)) == len(s.designs),
            "designs", f"a non-empty list of distinct names from {list(DESIGNS)}", list(s.designs))

@@ -212,12 +212,14 @@ class Ch3Scenario:
         name: Run name (letters, digits, ``-_.=,+``).
         seed: Seed (the example draws nothing at random; kept for the house rule).
         description: Free text.
+        kind: Scenario family, ``"ch3_tracking"`` (lets a dispatcher tell it from an arm scenario).
         eps: Observer parameters, s (each > 0).
     """
 
     name: str = "ch3_sea_tracking"
     seed: int = 0
     description: str = ""
+    kind: str = "ch3_tracking"
     eps: tuple[float, ...] = (0.02, 0.01, 0.005, 0.0025)
     plant: LinkParams = field(default_factory=LinkParams)
     nominal: LinkParams = field(default_factory=lambda: LinkParams(0.1, 4.0, 0.0, 0.5, 0.0, 0.5))
@@ -250,6 +252,7 @@ def validate_ch3(s: Ch3Scenario) -> Ch3Scenario:
 
     _check(bool(re.fullmatch(r"[A-Za-z0-9_.=,+\-]+", s.name)), "name", "letters, digits and _.=,+- only", s.name)
     _check(s.seed >= 0, "seed", ">= 0", s.seed)
+    _check(s.kind == "ch3_tracking", "kind", "'ch3_tracking'", s.kind)
     _check(len(s.eps) >= 1 and all(e > 0 for e in s.eps), "eps", "a non-empty list of values > 0 s", list(s.eps))
     u = s.uncertainty
     for sec in ("plant", "nominal"):
