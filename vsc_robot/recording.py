@@ -83,7 +83,7 @@ def decimation_stride(n_samples: int, max_samples: int) -> int:
     return max(1, int(np.ceil(n_samples / max(1, max_samples))))
 
 
-def _decimate_idx(n_samples: int, max_samples: int) -> np.ndarray:
+def decimated_indices(n_samples: int, max_samples: int) -> np.ndarray:
     """Indices 0, k, 2k, ... plus the last sample (so a path ends where the run ends)."""
     idx = np.arange(0, n_samples, decimation_stride(n_samples, max_samples))
     return idx if idx[-1] == n_samples - 1 else np.append(idx, n_samples - 1)
@@ -156,7 +156,7 @@ def _send_arm(rec: rr.RecordingStream, t: np.ndarray, bodies: np.ndarray, names:
     """The arm as one line strip per frame through the body origins, the payload as a sphere."""
     if len(bodies) != len(t):
         raise ValueError(f"body_positions: {len(bodies)} samples, trajectory has {len(t)}")
-    idx = _decimate_idx(len(t), max_frames)
+    idx = decimated_indices(len(t), max_frames)
     frames = bodies[idx]  # (F, nb, 3)
     tc = [_time_col(t[idx])]
     nb = frames.shape[1]
@@ -187,7 +187,7 @@ def _send_ee_path(rec: rr.RecordingStream, t: np.ndarray, desired: np.ndarray, a
         pts = np.asarray(pts, float)
         if pts.shape != (len(t), 3):
             raise ValueError(f"ee_path {name}: expected shape ({len(t)}, 3), got {pts.shape}")
-        strip = pts[_decimate_idx(len(pts), MAX_STRIP_POINTS)]
+        strip = pts[decimated_indices(len(pts), MAX_STRIP_POINTS)]
         rec.log(f"world/path/{name}", rr.LineStrips3D([strip], radii=[r], colors=[colour]),
                 static=True)
     # Start/destination markers sized to the path, so a short path is not hidden behind them.
@@ -197,7 +197,7 @@ def _send_ee_path(rec: rr.RecordingStream, t: np.ndarray, desired: np.ndarray, a
             static=True)
     rec.log("world/path/destination", rr.Points3D([desired[-1]], radii=[r_mark], colors=[[150, 0, 0]],
                                                   labels=["D"]), static=True)
-    idx = _decimate_idx(len(t), max_frames)
+    idx = decimated_indices(len(t), max_frames)
     rec.send_columns("world/tool", indexes=[_time_col(t[idx])],
                      columns=rr.Points3D.columns(positions=np.asarray(actual, float)[idx]))
     rec.log("world/tool", rr.Points3D.from_fields(radii=[min(0.006, 0.015 * extent)], colors=[[31, 119, 180]]),
@@ -215,7 +215,7 @@ def _send_phase(rec: rr.RecordingStream, traj: Trajectory, slopes: np.ndarray, m
     for i in range(traj.n_joints):
         pts = _phase_points(traj, i, float(slopes[i]))
         colour = _JOINT_COLOURS[i % len(_JOINT_COLOURS)]
-        rec.log(f"phase/{i + 1}/portrait", rr.LineStrips3D([pts[_decimate_idx(len(pts), MAX_STRIP_POINTS)]],
+        rec.log(f"phase/{i + 1}/portrait", rr.LineStrips3D([pts[decimated_indices(len(pts), MAX_STRIP_POINTS)]],
                                                           radii=[-1.5], colors=[colour]), static=True)
         # Frame the slow part of the portrait: the observer's peaking transient is brief but huge,
         # so percentiles over time (dense where the motion is slow) bound what the thesis plots.
@@ -226,7 +226,7 @@ def _send_phase(rec: rr.RecordingStream, traj: Trajectory, slopes: np.ndarray, m
         rec.log(f"phase/{i + 1}/surface",
                 rr.LineStrips3D([[[c[0] - 2 * span, -(c[0] - 2 * span), 0], [c[0] + 2 * span, -(c[0] + 2 * span), 0]]],
                                 radii=[-1.0], colors=[[120, 120, 120]]), static=True)
-        idx = _decimate_idx(len(traj.t), max_frames)
+        idx = decimated_indices(len(traj.t), max_frames)
         rec.send_columns(f"phase/{i + 1}/now", indexes=[_time_col(traj.t[idx])],
                          columns=rr.Points3D.columns(positions=pts[idx]))
         rec.log(f"phase/{i + 1}/now", rr.Points3D.from_fields(radii=[-5.0], colors=[_ESTIMATE]), static=True)
@@ -354,6 +354,7 @@ def _frame_of(points: np.ndarray) -> tuple[np.ndarray, float]:
 def write_run_recording(path: str | Path, traj: Trajectory, *, name: str,
                         body_positions: Mapping[str, np.ndarray] | np.ndarray | None = None,
                         design: Ch4Design | None = None, ee_path: tuple[np.ndarray, np.ndarray] | None = None,
+                        body_index: np.ndarray | None = None,
                         max_frames_3d: int = MAX_FRAMES_3D) -> None:
     """Writes one run as a Rerun recording with a thesis-like blueprint.
 
@@ -367,6 +368,8 @@ def write_run_recording(path: str | Path, traj: Trajectory, *, name: str,
         design: The controller design (its surface slopes m scale the phase portraits; its levels go
             into the info panel). None: slope 1, no table.
         ee_path: (desired, actual) tool positions, each shape (T, 3), m. None: no path view.
+        body_index: Sample indices into ``traj`` at which ``body_positions`` and ``ee_path`` are
+            given (then of length len(body_index) instead of T); None: every sample.
         max_frames_3d: Most arm/tool/phase-marker frames to log (only the 3D part is decimated).
     """
     path = Path(path)
@@ -380,13 +383,14 @@ def write_run_recording(path: str | Path, traj: Trajectory, *, name: str,
         slopes = np.asarray(design.surface_slope, float) if design is not None else np.ones(traj.n_joints)
         boxes = _send_phase(rec, traj, slopes, max_frames_3d)
         arm_frame = path_frame = None
+        t_bodies = traj.t if body_index is None else traj.t[np.asarray(body_index)]
         if body_positions is not None:
             bodies, names = _as_body_array(body_positions)
-            _send_arm(rec, traj.t, bodies, names, max_frames_3d)
+            _send_arm(rec, t_bodies, bodies, names, max_frames_3d)
             arm_frame = _frame_of(bodies.reshape(-1, 3))
         if ee_path is not None:
             desired, actual = (np.asarray(p, float) for p in ee_path)
-            _send_ee_path(rec, traj.t, desired, actual, max_frames_3d)
+            _send_ee_path(rec, t_bodies, desired, actual, max_frames_3d)
             path_frame = _frame_of(np.vstack([desired, actual]))
         rec.log("info", rr.TextDocument(_design_markdown(name, traj, design), media_type="text/markdown"),
                 static=True)

@@ -82,11 +82,14 @@ def write_recording(path: Path, setup: Setup, traj: Trajectory, name: str) -> No
     """The run's Rerun recording: all signals, the arm in 3D, the tool path desired vs actual."""
     from vsc_robot import recording
 
+    # Kinematics only at the samples the 3D views can use (the recording decimates them anyway).
+    idx = recording.decimated_indices(len(traj.t), recording.MAX_STRIP_POINTS)
     bodies = setup.plant.body_names()
-    pos = setup.plant.body_positions(traj.q, bodies)
-    tool_d = setup.plant.body_positions(traj.theta_d, ["payload"])[:, 0]
+    pos = setup.plant.body_positions(traj.q[idx], bodies)
+    tool_d = setup.plant.body_positions(traj.theta_d[idx], ["payload"])[:, 0]
     recording.write_run_recording(path, traj, name=name, body_positions={b: pos[:, i] for i, b in enumerate(bodies)},
-                                  design=setup.design, ee_path=(tool_d, pos[:, bodies.index("payload")]))
+                                  design=setup.design, ee_path=(tool_d, pos[:, bodies.index("payload")]),
+                                  body_index=idx)
 
 
 def run(s: Scenario, out_root: str | Path, *, name: str | None = None, record: bool = True) -> RunResult:

@@ -69,8 +69,8 @@ class Trajectory:
         return self.theta_d_dot + self.e2_hat
 
     def save(self, path: str | Path) -> None:
-        """Writes all arrays to an ``.npz`` file."""
-        np.savez_compressed(path, **{f.name: getattr(self, f.name) for f in fields(self)})
+        """Writes all arrays to an ``.npz`` file (uncompressed: compression saves ~20% for 20x the time)."""
+        np.savez(path, **{f.name: getattr(self, f.name) for f in fields(self)})
 
     @classmethod
     def load(cls, path: str | Path) -> "Trajectory":
