@@ -664,21 +664,21 @@ def write_ch2_figures(out: Path, s: Ch2Scenario, trajs: dict) -> list[Path]:
             a.grid(alpha=0.3)
         fig.suptitle(f"Fig. 2.5: phase portraits, {title}")
         save(fig, f"fig2_5_phase_{tag}.png")
-    # Fig. 2.6: x2 for every eps
+    # Fig. 2.6: x2 at the smallest eps (all designs), and the bounded design's x2 at every eps
+    e_min = min(s.eps)
     fig, axs = plt.subplots(1, 2, figsize=(10, 3.6))
-    for eps, lw in zip(s.eps, np.linspace(1.6, 0.8, len(s.eps))):
-        for d in s.designs:
-            tr = trajs[(d, eps)]
-            st = dict(_STYLE[d])
-            st.update(lw=lw, alpha=1.0 if eps == min(s.eps) else 0.45, label=f"{st['label']}, eps={eps:g}")
-            k = tr.t <= 3.0
-            axs[0].plot(tr.t[k], tr.qd[k, 0], **st)
-            if d == "bounded":
-                axs[1].plot(tr.t, tr.qd[:, 0], **st)
-    axs[0].set(xlabel="time (s)", ylabel="x2 (rad/s)", title="Fig. 2.6: x2 as eps decreases")
-    axs[0].legend(fontsize=7)
-    axs[1].set(xlabel="time (s)", ylabel="x2 (rad/s)", title="x2, globally bounded control")
-    axs[1].legend(fontsize=7)
+    for d in s.designs:
+        tr = trajs[(d, e_min)]
+        k = tr.t <= 3.0
+        axs[0].plot(tr.t[k], tr.qd[k, 0], **_STYLE[d])
+    axs[0].set(xlabel="time (s)", ylabel="x2 (rad/s)", title=f"Fig. 2.6: comparison of x2, eps = {e_min:g}")
+    axs[0].legend(fontsize=8)
+    if "bounded" in s.designs:
+        for eps, col in zip(s.eps, plt.get_cmap("viridis")(np.linspace(0.0, 0.8, len(s.eps)))):
+            tr = trajs[("bounded", eps)]
+            axs[1].plot(tr.t, tr.qd[:, 0], color=col, lw=1.2, label=f"eps = {eps:g}")
+        axs[1].set(xlabel="time (s)", ylabel="x2 (rad/s)", title="x2, globally bounded control, every eps")
+        axs[1].legend(fontsize=8)
     for a in axs:
         a.grid(alpha=0.3)
     save(fig, "fig2_6_x2_eps.png")
