@@ -744,13 +744,18 @@ def _write_figures(out: Path, s: Ch3Scenario, tr: Ch3Trajectory, m: dict) -> lis
     for j, eps in enumerate(tr.eps):
         axs[0, 1].semilogy(tr.t, np.abs(tr.e1[:, j]) + 1e-9, color=cols[j], lw=0.6, label=f"eps={eps:g}")
         axs[1, 0].plot(tr.t, tr.eta[:, j], color=cols[j], lw=0.8, label=f"eps={eps:g}")
-        axs[1, 1].plot(tr.t[tr.t <= 1.0], tr.v[tr.t <= 1.0, j], color=cols[j], lw=0.5, label=f"eps={eps:g}")
+        # v chatters at the control rate; its 20 ms moving average is the equivalent control.
+        n_avg = max(1, int(round(0.02 / (tr.t[1] - tr.t[0]))))
+        v_avg = np.convolve(tr.v[:, j], np.ones(n_avg) / n_avg, mode="same")
+        if j == j_small:
+            axs[1, 1].plot(tr.t, tr.v[:, j], color="0.85", lw=0.3, label=f"v raw, eps={eps:g}", zorder=0)
+        axs[1, 1].plot(tr.t, v_avg, color=cols[j], lw=0.8, label=f"eps={eps:g} (20 ms mean)")
     a, b = s.window
     axs[0, 1].axvspan(a, b, color="0.9", zorder=0)
     axs[0, 1].set(xlabel="time (s)", ylabel="|e1| (rad)", title="tracking error (grey: ultimate window)",
                   ylim=(1e-6, 1.0))
     axs[1, 0].set(xlabel="time (s)", ylabel="eta (rad)", title="zero-dynamics state eta = u - (J/c) y'")
-    axs[1, 1].set(xlabel="time (s)", ylabel="v = u' (rad/s)", title="augmented input v, first second")
+    axs[1, 1].set(xlabel="time (s)", ylabel="v = u' (rad/s)", title="augmented input v (grey: raw, chattering)")
     for ax in axs.flat:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
