@@ -55,3 +55,39 @@ def test_console_script_default_scenario_runs(tmp_path):
                            "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "oh1994_two_link" in proc.stdout
+
+
+def test_design_subcommand_prints_report_and_writes_json(tmp_path, capsys):
+    assert main(["design", "oh1994_two_link", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "M-matrix" in out and "beta" in out
+    rep = json.loads((tmp_path / "design_oh1994_two_link.json").read_text())
+    assert len(rep["design"]["beta"]) == 2
+
+
+def test_infeasible_design_is_a_one_line_error(tmp_path, capsys):
+    argv = ["design", "panda", "--set", "nominal.payload_min=0.0", "--set", "nominal.payload_max=1.0",
+            "--out", str(tmp_path)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "M-matrix" in err and err.count("\n") == 0
+    assert not list(tmp_path.iterdir())
+
+
+def test_report_subcommand_on_a_run(tmp_path, capsys):
+    assert main(["run", "--duration", "0.3", "--no-recording", "--out", str(tmp_path)]) == 0
+    run_dir = tmp_path / "oh1994_two_link__duration=0.3"
+    assert main(["report", str(run_dir)]) == 0
+    assert len(list((run_dir / "figures").glob("*.png"))) >= 4
+    assert main(["report", str(tmp_path / "nothing_here")]) == 2
+
+
+def test_chapter_subcommands(tmp_path, capsys):
+    assert main(["ch2", "--set", "sim.duration=0.3", "--no-recording", "--out", str(tmp_path)]) == 0
+    assert "case1" in capsys.readouterr().out
+    assert (tmp_path / "oh1994_ch2_peaking" / "metrics.json").exists()
+    assert main(["ch3", "--set", "sim.duration=0.5", "--set", "sim.window=[0.25,0.5]", "--no-recording",
+                 "--out", str(tmp_path)]) == 0
+    assert "slope" in capsys.readouterr().out
+    assert main(["compare-ch2", "--set", "sim.duration=0.3", "--out", str(tmp_path)]) == 0
+    assert "ch2_thesis" in capsys.readouterr().out

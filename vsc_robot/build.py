@@ -8,7 +8,6 @@ import numpy as np
 
 from vsc_robot import models
 from vsc_robot.controller import Ch4Design, SlidingModeController
-from vsc_robot.errors import ScenarioError
 from vsc_robot.nominal import NominalModel
 from vsc_robot.paths import CosinePath
 from vsc_robot.plant import Plant

@@ -25,11 +25,9 @@ scheme to the two-link arm and compares it with Chapter 4's.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 import math
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,7 +39,7 @@ from vsc_robot.controller import SIGNALS
 from vsc_robot.errors import ScenarioError
 from vsc_robot.normal_form import ChainObserver, NormalFormController
 from vsc_robot.plant import Plant
-from vsc_robot.scenario import REPO_ROOT, build_dataclass, parse_value
+from vsc_robot.scenario import REPO_ROOT, apply_overrides, build_dataclass, parse_value
 from vsc_robot.simulate import simulate
 from vsc_robot.trajectory import Trajectory
 
@@ -212,30 +210,6 @@ class Ch2Scenario:
         return json.loads(json.dumps(dataclasses.asdict(self)))
 
 
-def apply_overrides_to(root: type, raw: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
-    """:func:`vsc_robot.scenario.apply_overrides` for another root dataclass (unknown names are errors)."""
-    out = copy.deepcopy(raw)
-    for dotted, value in overrides.items():
-        cls: Any = root
-        node = out
-        parts = dotted.split(".")
-        for k, part in enumerate(parts):
-            names = {f.name for f in dataclasses.fields(cls)}
-            if part not in names:
-                raise ScenarioError(f"{dotted}: unknown field '{part}' (allowed: {', '.join(sorted(names))})")
-            tp = typing.get_type_hints(cls)[part]
-            if k == len(parts) - 1:
-                if dataclasses.is_dataclass(tp):
-                    raise ScenarioError(f"{dotted}: is a section; set one of its fields")
-                node[part] = value
-            else:
-                if not dataclasses.is_dataclass(tp):
-                    raise ScenarioError(f"{dotted}: '{part}' is not a section")
-                node = node.setdefault(part, {})
-                cls = tp
-    return out
-
-
 def _check(cond: bool, where: str, allowed: str, value: Any) -> None:
     if not cond:
         raise ScenarioError(f"{where}: must be {allowed} (got {value!r})")
@@ -303,13 +277,13 @@ def load_ch2(path: str | Path = DEFAULT_CH2_SCENARIO, overrides: dict[str, Any] 
 
     raw = load_raw(path)
     ov = {k: (parse_value(v) if isinstance(v, str) else v) for k, v in (overrides or {}).items()}
-    return validate_ch2(build_dataclass(Ch2Scenario, apply_overrides_to(Ch2Scenario, raw, ov), ""))
+    return validate_ch2(build_dataclass(Ch2Scenario, apply_overrides(raw, ov, Ch2Scenario), ""))
 
 
 def _as_scenario(path_or_scenario, overrides) -> Ch2Scenario:
     if isinstance(path_or_scenario, Ch2Scenario):
         if overrides:
-            raw = apply_overrides_to(Ch2Scenario, path_or_scenario.to_dict(), overrides)
+            raw = apply_overrides(path_or_scenario.to_dict(), overrides, Ch2Scenario)
             return validate_ch2(build_dataclass(Ch2Scenario, raw, ""))
         return validate_ch2(path_or_scenario)
     return load_ch2(path_or_scenario if path_or_scenario is not None else DEFAULT_CH2_SCENARIO, overrides)

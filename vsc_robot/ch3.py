@@ -45,10 +45,9 @@ from typing import Any
 
 import numpy as np
 
-from vsc_robot.ch2 import apply_overrides_to
 from vsc_robot.errors import DesignError, ScenarioError, SimulationDiverged
 from vsc_robot.observer import discretize
-from vsc_robot.scenario import REPO_ROOT, build_dataclass, load_raw, parse_value
+from vsc_robot.scenario import REPO_ROOT, apply_overrides, build_dataclass, load_raw, parse_value
 
 DEFAULT_CH3_SCENARIO = REPO_ROOT / "scenarios" / "ch3_sea_tracking.toml"
 PARAMS = ("inertia", "stiffness", "stiffness_cubic", "coupling_damping", "link_damping", "gravity_torque")
@@ -318,13 +317,13 @@ def load_ch3(path: str | Path = DEFAULT_CH3_SCENARIO, overrides: dict[str, Any] 
     """Loads, overrides (dotted names) and validates a Chapter 3 scenario."""
     raw = load_raw(path)
     ov = {k: (parse_value(v) if isinstance(v, str) else v) for k, v in (overrides or {}).items()}
-    return validate_ch3(build_dataclass(Ch3Scenario, apply_overrides_to(Ch3Scenario, raw, ov), ""))
+    return validate_ch3(build_dataclass(Ch3Scenario, apply_overrides(raw, ov, Ch3Scenario), ""))
 
 
 def _as_scenario(path_or_scenario, overrides) -> Ch3Scenario:
     if isinstance(path_or_scenario, Ch3Scenario):
         if overrides:
-            raw = apply_overrides_to(Ch3Scenario, path_or_scenario.to_dict(), overrides)
+            raw = apply_overrides(path_or_scenario.to_dict(), overrides, Ch3Scenario)
             return validate_ch3(build_dataclass(Ch3Scenario, raw, ""))
         return validate_ch3(path_or_scenario)
     return load_ch3(path_or_scenario if path_or_scenario is not None else DEFAULT_CH3_SCENARIO, overrides)

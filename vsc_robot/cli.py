@@ -109,6 +109,54 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_ch2(args: argparse.Namespace) -> int:
+    from vsc_robot.ch2 import run_ch2
+    from vsc_robot.scenario import parse_overrides
+
+    res = run_ch2(args.scenario, args.out, overrides=parse_overrides(args.set or []),
+                  record=not args.no_recording)
+    rows = [{"design": d, "eps": e.split("=", 1)[1], **{k: f"{v:.4g}" for k, v in m.items()
+                                                        if k in ("peak_abs_x1", "peak_abs_x2", "peak_abs_x2_hat",
+                                                                 "peak_abs_u", "final_abs_x")}}
+            for d, per in res.metrics["designs"].items() for e, m in per.items()]
+    _print_table(rows, list(rows[0]))
+    print(f"wrote {res.directory}/")
+    return 0
+
+
+def cmd_ch3(args: argparse.Namespace) -> int:
+    from vsc_robot.ch3 import run_ch3
+    from vsc_robot.scenario import parse_overrides
+
+    res = run_ch3(args.scenario, args.out, overrides=parse_overrides(args.set or []),
+                  record=not args.no_recording)
+    m = res.metrics
+    rows = [{"eps": e.split("=", 1)[1], **{k: f"{v:.4g}" for k, v in per.items()
+                                          if k in ("ultimate_abs_e1", "peak_abs_yd", "peak_abs_e2_hat",
+                                                   "peak_abs_eta", "peak_abs_u")}}
+            for e, per in m["per_eps"].items()]
+    _print_table(rows, list(rows[0]))
+    print(f"ultimate error vs eps: log-log slope {m['ultimate_error_slope_vs_eps']:.3f}")
+    print(f"wrote {res.directory}/")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from vsc_robot.ch2 import compare_arm
+
+    res = compare_arm(args.scenario or "oh1994_two_link", args.out, overrides=overrides_from_args(args),
+                      numbers=args.numbers)
+    rows = [{"run": label, **{k: "/".join(f"{x:.4g}" for x in v) for k, v in r.items()
+                              if k in ("switching_gain_max", "peak_torque", "torque_total_variation_per_s",
+                                       "tracking_error_max") and isinstance(v, list)}}
+            for label, r in res["runs"].items()]
+    _print_table(rows, list(rows[0]))
+    a = res["alpha1"]
+    print(f"Ch. 2 switching constant: thesis' statement {a['thesis_statement']:g}, from (2.32) {a['from_2_32']:.4g}")
+    print(f"wrote {Path(args.out) / (res['scenario'] + '_ch2_vs_ch4')}/")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``vsc-robot``."""
     parser = argparse.ArgumentParser(prog="vsc-robot", description=__doc__)
@@ -138,6 +186,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("path", type=Path, help="a run directory (runs/<name>) or a sweep directory")
     p.add_argument("--out", type=Path, default=None, help="figure directory (default: PATH/figures)")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("ch2", help="thesis Ch. 2: globally bounded design vs Cases 1, 2 (peaking), 1-DOF hinge")
+    p.add_argument("scenario", nargs="?", default=None, help="default: oh1994_ch2_peaking")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a scenario field")
+    p.add_argument("--out", default=Path("runs"), type=Path, help="output root (default: runs/)")
+    p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
+    p.set_defaults(func=cmd_ch2)
+
+    p = sub.add_parser("ch3", help="thesis Ch. 3: output tracking with zero dynamics (series-elastic link)")
+    p.add_argument("scenario", nargs="?", default=None, help="default: ch3_sea_tracking")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a scenario field")
+    p.add_argument("--out", default=Path("runs"), type=Path, help="output root (default: runs/)")
+    p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
+    p.set_defaults(func=cmd_ch3)
+
+    p = sub.add_parser("compare-ch2", help="Ch. 2's switching gain vs Ch. 4's on the same arm scenario")
+    _add_scenario_args(p)
+    p.add_argument("--numbers", choices=("thesis", "computed"), default="thesis",
+                   help="thesis' N, k_s, gamma for (2.32), or everything computed by the design module")
+    p.add_argument("--out", default=Path("runs"), type=Path, help="output root (default: runs/)")
+    p.set_defaults(func=cmd_compare)
     return parser
 
 

@@ -418,12 +418,18 @@ def parse_value(text: str) -> Any:
         return text
 
 
-def apply_overrides(raw: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
-    """Returns a copy of ``raw`` with dotted-name overrides applied (unknown names are errors)."""
+def apply_overrides(raw: dict[str, Any], overrides: dict[str, Any], root: type | None = None) -> dict[str, Any]:
+    """Returns a copy of ``raw`` with dotted-name overrides applied (unknown names are errors).
+
+    Args:
+        raw: The scenario mapping.
+        overrides: Dotted field name -> value.
+        root: The scenario dataclass the names refer to (default :class:`Scenario`).
+    """
     out = copy.deepcopy(raw)
     for dotted, value in overrides.items():
         parts = dotted.split(".")
-        cls: Any = Scenario
+        cls: Any = root or Scenario
         node = out
         for k, part in enumerate(parts):
             names = {f.name: f for f in dataclasses.fields(cls)}
