@@ -20,14 +20,15 @@ estimate projected radially onto Omega_s (|e1| <= c_z, |sigma| <= c_s), which
 makes F0 globally bounded during the observer's peaking (``projection="none"``
 evaluates at the raw estimate).
 
-Implementation: with w = theta_d'' - sat_a - sat_b s(sigma) one has
-u = w - F02 and tau = H0 w + g0 = RNEA(p, 0, w); F0 = ABA(p, v_p, 0) and
-F02 = ABA(p, 0, 0), F01 = F0 - F02: three Pinocchio passes per step and no
-linear solve. The observer's drift is d = -theta_d'' + F0(p) + G0(p) tau =
--theta_d'' + F01 + w. The arithmetic around the Pinocchio calls runs in two
-small numba kernels (``_pre``, ``_post``) over one preallocated workspace:
-per-step Python overhead is what limits a closed loop at 10 kHz. Set
-``NUMBA_DISABLE_JIT=1`` to run them as plain Python.
+Implementation: one Pinocchio pass per step (``computeAllTerms``) gives H0(p),
+C0 v_p + g0 and g0 at the evaluation point; with a Cholesky factorization of
+H0, F01 = -H0^-1 (C0 v_p) and F02 = -H0^-1 g0. With w = theta_d'' - sat_a -
+sat_b s(sigma) one has u = w - F02 and tau = H0 u = H0 w + g0. The observer's
+drift is d = -theta_d'' + F0(p) + G0(p) tau = -theta_d'' + F01 + w. The
+arithmetic around the Pinocchio call runs in two small numba kernels
+(``_pre``, ``_post``) over one preallocated workspace: per-step Python
+overhead is what limits a closed loop at 10 kHz. Set ``NUMBA_DISABLE_JIT=1``
+to run them as plain Python.
 """
 
 from __future__ import annotations
@@ -91,8 +92,8 @@ class Ch4Design:
 # Workspace rows (each of length n). 0-4 are the observer's stacked input z.
 _E1H, _E2H, _E1P, _DP, _E1N = 0, 1, 2, 3, 4
 _SIG0 = 5  # signal rows _SIG0 .. _SIG0 + len(SIGNALS) - 1, in SIGNALS order
-_QP, _VP, _ZERO, _W, _T1, _T2, _FLAG = 16, 17, 18, 19, 20, 21, 22
-_NROWS = 23
+_QP, _VP, _W, _T1, _T2, _FLAG = 16, 17, 18, 19, 20, 21
+_NROWS = 22
 # Parameter rows.
 _M, _BETA, _RHO_C, _SA_LO, _SA_HI, _SB_LO, _SB_HI, _Q0, _C0, _C1, _C2 = range(11)
 # Scalar parameters.
@@ -154,18 +155,52 @@ def _pre(t, q_meas, ws, par, sc, k_obs):
 
 
 @numba.njit(cache=True, nogil=True)
-def _post(ws, par, sc, rho_quad, pair_j, pair_k, f0, f02):
-    """The saturated law; leaves w in row _W, the observer drift in row _DP, signals filled."""
+def _chol_solve(chol, b, out):
+    """Solves L L^T x = b for x into ``out`` (L lower-triangular in ``chol``)."""
+    n = b.shape[0]
+    for i in range(n):
+        acc = b[i]
+        for j in range(i):
+            acc -= chol[i, j] * out[j]
+        out[i] = acc / chol[i, i]
+    for i in range(n - 1, -1, -1):
+        acc = out[i]
+        for j in range(i + 1, n):
+            acc -= chol[j, i] * out[j]
+        out[i] = acc / chol[i, i]
+
+
+@numba.njit(cache=True, nogil=True)
+def _post(ws, par, sc, rho_quad, pair_j, pair_k, h0, nle, g0, chol):
+    """The saturated law from H0, C0 v + g0, g0 at the evaluation point.
+
+    Leaves tau in its signal row, the observer drift in row _DP, the other signals filled.
+    ``chol`` is scratch of shape (n + 2, n).
+    """
     n = ws.shape[1]
+    # Cholesky of H0 (upper triangle as Pinocchio fills it) into the lower triangle of chol.
+    for i in range(n):
+        for j in range(i + 1):
+            acc = h0[j, i]
+            for k in range(j):
+                acc -= chol[i, k] * chol[j, k]
+            chol[i, j] = math.sqrt(acc) if i == j else acc / chol[j, j]
+    f01 = chol[n]
+    f02 = chol[n + 1]
+    for i in range(n):
+        ws[_T2, i] = g0[i] - nle[i]  # -C0 v
+    _chol_solve(chol, ws[_T2], f01)
+    for i in range(n):
+        ws[_T2, i] = -g0[i]
+    _chol_solve(chol, ws[_T2], f02)
     for i in range(n):
         ws[_T1, i] = ws[_SIG0 + 1, i] + ws[_E2H, i]  # qd_hat
     for i in range(n):
         m = par[_M, i]
         e1h = ws[_E1H, i]
         e2h = ws[_E2H, i]
-        f01 = f0[i] - f02[i]
         sigma = m * e1h + e2h
-        a_raw = m * e2h + f01
+        a_raw = m * e2h + f01[i]
         a = min(max(a_raw, par[_SA_LO, i]), par[_SA_HI, i])
         rho = par[_RHO_C, i]
         for p in range(pair_j.shape[0]):
@@ -179,13 +214,19 @@ def _post(ws, par, sc, rho_quad, pair_j, pair_k, f0, f02):
         th_dd = ws[_SIG0 + 2, i]
         w = th_dd - a - b * sw
         ws[_W, i] = w
-        ws[_DP, i] = -th_dd + f01 + w
+        ws[_DP, i] = -th_dd + f01[i] + w
         ws[_SIG0 + 3, i] = e1h
         ws[_SIG0 + 4, i] = e2h
         ws[_SIG0 + 5, i] = sigma
         ws[_SIG0 + 6, i] = w - f02[i]
         ws[_SIG0 + 8, i] = 1.0 if a != a_raw else 0.0
         ws[_SIG0 + 9, i] = 1.0 if b != b_raw else 0.0
+    # tau = H0 u = H0 w + g0 (H0 symmetric: its upper triangle read both ways).
+    for i in range(n):
+        acc = g0[i]
+        for j in range(n):
+            acc += (h0[i, j] if i <= j else h0[j, i]) * ws[_W, j]
+        ws[_SIG0 + 7, i] = acc
 
 
 class SlidingModeController:
@@ -216,7 +257,8 @@ class SlidingModeController:
         self.control_dt = control_dt
         self.switching = switching
         self.mu = mu
-        self._fd, self._id = nominal.fast_calls()
+        self._all_terms, self._h0, self._nle, self._g0 = nominal.all_terms_views()
+        self._chol = np.zeros((n + 2, n))
         self._k_obs = stacked_update_matrix(discretize(eps, alpha1, alpha2, control_dt), n)
         a, w = path.amplitude, path.omega
         self._par = np.ascontiguousarray(np.stack([
@@ -233,7 +275,7 @@ class SlidingModeController:
         ws = self._ws
         # Row views created once: the hot loop only indexes attributes.
         self.signals = ws[_SIG0:_SIG0 + len(SIGNALS)]
-        self._q_p, self._v_p, self._zero, self._w = ws[_QP], ws[_VP], ws[_ZERO], ws[_W]
+        self._q_p, self._v_p = ws[_QP], ws[_VP]
         self._tau_row = ws[_SIG0 + 7]
 
     def reset(self, e_hat0: np.ndarray) -> None:
@@ -259,10 +301,7 @@ class SlidingModeController:
         """
         ws = self._ws
         _pre(t, q_meas, ws, self._par, self._sc, self._k_obs)
-        q_p, zero = self._q_p, self._zero
-        f02 = self._fd(q_p, zero, zero)  # Pinocchio returns a fresh array
-        f0 = self._fd(q_p, self._v_p, zero)
-        _post(ws, self._par, self._sc, self._rho_quad, self._pair_j, self._pair_k, f0, f02)
-        tau = self._id(q_p, zero, self._w)
-        self._tau_row[:] = tau
-        return tau
+        self._all_terms(self._q_p, self._v_p)
+        _post(ws, self._par, self._sc, self._rho_quad, self._pair_j, self._pair_k, self._h0, self._nle, self._g0,
+              self._chol)
+        return self._tau_row.copy()

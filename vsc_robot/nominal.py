@@ -60,18 +60,22 @@ class NominalModel:
         """F0 = H0^-1 (-C0 qd - g0), shape (n,), rad/s^2."""
         return pin.aba(self.model, self.data, q, qd, self._zero)
 
-    def fast_calls(self):
-        """Bound ``(aba, rnea)`` callables taking ``(q, qd, x)``, for the hot loop."""
-        model, data = self.model, self.data
-        aba, rnea = pin.aba, pin.rnea
+    def all_terms_views(self):
+        """The hot-loop form: one Pinocchio pass filling H0, C0 qd + g0 and g0 in place.
 
-        def fd(q, qd, tau):
-            return aba(model, data, q, qd, tau)
+        Returns:
+            ``(update, h0, nle, g0)``: calling ``update(q, qd)`` (``computeAllTerms``) refreshes the
+            three arrays, which are views into a Data workspace of their own (so the other methods
+            cannot overwrite them): h0 shape (n, n) (upper triangle valid), nle and g0 shape (n,).
+        """
+        model, data = self.model, self.model.createData()
+        compute = pin.computeAllTerms
 
-        def idyn(q, qd, qdd):
-            return rnea(model, data, q, qd, qdd)
+        def update(q, qd):
+            compute(model, data, q, qd)
 
-        return fd, idyn
+        update(np.zeros(self.n_joints), np.zeros(self.n_joints))  # allocates the outputs once
+        return update, data.M, data.nle, data.g
 
     def joint_limits(self) -> np.ndarray:
         """Joint ranges recorded in the model, shape (n, 2), rad (+-inf where none).
