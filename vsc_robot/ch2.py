@@ -39,7 +39,7 @@ from vsc_robot.controller import SIGNALS
 from vsc_robot.errors import ScenarioError
 from vsc_robot.normal_form import ChainObserver, NormalFormController
 from vsc_robot.plant import Plant
-from vsc_robot.scenario import REPO_ROOT, apply_overrides, build_dataclass, parse_value
+from vsc_robot.scenario import REPO_ROOT, apply_overrides, build_dataclass, check_field, parse_value
 from vsc_robot.simulate import simulate
 from vsc_robot.trajectory import Trajectory
 
@@ -210,59 +210,54 @@ class Ch2Scenario:
         return json.loads(json.dumps(dataclasses.asdict(self)))
 
 
-def _check(cond: bool, where: str, allowed: str, value: Any) -> None:
-    if not cond:
-        raise ScenarioError(f"{where}: must be {allowed} (got {value!r})")
-
-
 def validate_ch2(s: Ch2Scenario) -> Ch2Scenario:
     """Range checks; raises ScenarioError naming the field."""
     import re
 
-    _check(bool(re.fullmatch(r"[A-Za-z0-9_.=,+\-]+", s.name)), "name", "letters, digits and _.=,+- only", s.name)
-    _check(s.seed >= 0, "seed", ">= 0", s.seed)
-    _check(s.kind == "ch2_peaking", "kind", "'ch2_peaking'", s.kind)
-    _check(len(s.eps) >= 1 and all(e > 0 for e in s.eps), "eps", "a non-empty list of values > 0 s", list(s.eps))
-    _check(len(s.designs) >= 1 and all(d in DESIGNS for d in s.designs) and len(set(s.designs)) == len(s.designs),
+    check_field(bool(re.fullmatch(r"[A-Za-z0-9_.=,+\-]+", s.name)), "name", "letters, digits and _.=,+- only", s.name)
+    check_field(s.seed >= 0, "seed", ">= 0", s.seed)
+    check_field(s.kind == "ch2_peaking", "kind", "'ch2_peaking'", s.kind)
+    check_field(len(s.eps) >= 1 and all(e > 0 for e in s.eps), "eps", "a non-empty list of values > 0 s", list(s.eps))
+    check_field(len(s.designs) >= 1 and all(d in DESIGNS for d in s.designs) and len(set(s.designs)) == len(s.designs),
            "designs", f"a non-empty list of distinct names from {list(DESIGNS)}", list(s.designs))
-    _check(-HINGE_MGL <= s.plant.a1 <= HINGE_MGL, "plant.a1", f"in [-{HINGE_MGL}, {HINGE_MGL}] 1/s^2", s.plant.a1)
-    _check(0 < s.plant.physics_dt <= 0.01, "plant.physics_dt", "in (0, 0.01] s", s.plant.physics_dt)
+    check_field(-HINGE_MGL <= s.plant.a1 <= HINGE_MGL, "plant.a1", f"in [-{HINGE_MGL}, {HINGE_MGL}] 1/s^2", s.plant.a1)
+    check_field(0 < s.plant.physics_dt <= 0.01, "plant.physics_dt", "in (0, 0.01] s", s.plant.physics_dt)
     o = s.observer
-    _check(o.alpha1 > 0, "observer.alpha1", "> 0", o.alpha1)
-    _check(o.alpha2 > 0, "observer.alpha2", "> 0", o.alpha2)
-    _check(len(s.initial.x0) == 2, "initial.x0", "two values (x1, x2)", list(s.initial.x0))
-    _check(len(s.initial.x_hat0) == 2, "initial.x_hat0", "two values (x1_hat, x2_hat)", list(s.initial.x_hat0))
+    check_field(o.alpha1 > 0, "observer.alpha1", "> 0", o.alpha1)
+    check_field(o.alpha2 > 0, "observer.alpha2", "> 0", o.alpha2)
+    check_field(len(s.initial.x0) == 2, "initial.x0", "two values (x1, x2)", list(s.initial.x0))
+    check_field(len(s.initial.x_hat0) == 2, "initial.x_hat0", "two values (x1_hat, x2_hat)", list(s.initial.x_hat0))
     b = s.bounded
-    _check(b.surface_slope > 0, "bounded.surface_slope", "> 0", b.surface_slope)
-    _check(b.s1 > 0, "bounded.s1", "> 0", b.s1)
-    _check(b.s2 > 0, "bounded.s2", "> 0", b.s2)
-    _check(b.rho_gain >= 0, "bounded.rho_gain", ">= 0", b.rho_gain)
-    _check(b.rho_const > 0, "bounded.rho_const", "> 0", b.rho_const)
-    _check(b.switching in ("sgn", "sat"), "bounded.switching", "'sgn' or 'sat'", b.switching)
-    _check(b.mu > 0, "bounded.mu", "> 0", b.mu)
+    check_field(b.surface_slope > 0, "bounded.surface_slope", "> 0", b.surface_slope)
+    check_field(b.s1 > 0, "bounded.s1", "> 0", b.s1)
+    check_field(b.s2 > 0, "bounded.s2", "> 0", b.s2)
+    check_field(b.rho_gain >= 0, "bounded.rho_gain", ">= 0", b.rho_gain)
+    check_field(b.rho_const > 0, "bounded.rho_const", "> 0", b.rho_const)
+    check_field(b.switching in ("sgn", "sat"), "bounded.switching", "'sgn' or 'sat'", b.switching)
+    check_field(b.mu > 0, "bounded.mu", "> 0", b.mu)
     c1 = s.case1
-    _check(c1.rho_gain >= 0, "case1.rho_gain", ">= 0", c1.rho_gain)
-    _check(c1.rho_const >= 0, "case1.rho_const", ">= 0", c1.rho_const)
-    _check(c1.eta >= 0, "case1.eta", ">= 0", c1.eta)
+    check_field(c1.rho_gain >= 0, "case1.rho_gain", ">= 0", c1.rho_gain)
+    check_field(c1.rho_const >= 0, "case1.rho_const", ">= 0", c1.rho_const)
+    check_field(c1.eta >= 0, "case1.eta", ">= 0", c1.eta)
     c2 = s.case2
     for name in ("injection_gain", "norm_gain", "p_gain"):
-        _check(getattr(c2, name) >= 0, f"case2.{name}", ">= 0", getattr(c2, name))
-    _check(len(c2.kappa1) == len(s.eps), "case2.kappa1", f"a list of {len(s.eps)} values (one per eps)",
+        check_field(getattr(c2, name) >= 0, f"case2.{name}", ">= 0", getattr(c2, name))
+    check_field(len(c2.kappa1) == len(s.eps), "case2.kappa1", f"a list of {len(s.eps)} values (one per eps)",
            list(c2.kappa1))
-    _check(len(c2.kappa2) == len(s.eps), "case2.kappa2", f"a list of {len(s.eps)} values (one per eps)",
+    check_field(len(c2.kappa2) == len(s.eps), "case2.kappa2", f"a list of {len(s.eps)} values (one per eps)",
            list(c2.kappa2))
-    _check(all(k > 0 for k in c2.kappa1), "case2.kappa1", "> 0 per eps", list(c2.kappa1))
-    _check(all(0 <= k2 < k1 for k1, k2 in zip(c2.kappa1, c2.kappa2)), "case2.kappa2",
+    check_field(all(k > 0 for k in c2.kappa1), "case2.kappa1", "> 0 per eps", list(c2.kappa1))
+    check_field(all(0 <= k2 < k1 for k1, k2 in zip(c2.kappa1, c2.kappa2)), "case2.kappa2",
            "in [0, kappa1) per eps (p must be stable)", list(c2.kappa2))
     si = s.sim
-    _check(si.duration > 0, "sim.duration", "> 0 s", si.duration)
-    _check(si.control_dt >= 0, "sim.control_dt", ">= 0 s (0 = physics step)", si.control_dt)
+    check_field(si.duration > 0, "sim.duration", "> 0 s", si.duration)
+    check_field(si.control_dt >= 0, "sim.control_dt", ">= 0 s (0 = physics step)", si.control_dt)
     if si.control_dt:
         ratio = si.control_dt / s.plant.physics_dt
-        _check(abs(ratio - round(ratio)) < 1e-9 * max(1.0, ratio) and round(ratio) >= 1, "sim.control_dt",
+        check_field(abs(ratio - round(ratio)) < 1e-9 * max(1.0, ratio) and round(ratio) >= 1, "sim.control_dt",
                f"a whole multiple of plant.physics_dt = {s.plant.physics_dt:g} s", si.control_dt)
-    _check(si.max_abs_velocity > 0, "sim.max_abs_velocity", "> 0 rad/s", si.max_abs_velocity)
-    _check(si.final_window > 0, "sim.final_window", "> 0 s (clipped to sim.duration)", si.final_window)
+    check_field(si.max_abs_velocity > 0, "sim.max_abs_velocity", "> 0 rad/s", si.max_abs_velocity)
+    check_field(si.final_window > 0, "sim.final_window", "> 0 s (clipped to sim.duration)", si.final_window)
     return s
 
 

@@ -45,9 +45,9 @@ from typing import Any
 
 import numpy as np
 
-from vsc_robot.errors import DesignError, ScenarioError, SimulationDiverged
+from vsc_robot.errors import DesignError, SimulationDiverged
 from vsc_robot.observer import discretize
-from vsc_robot.scenario import REPO_ROOT, apply_overrides, build_dataclass, load_raw, parse_value
+from vsc_robot.scenario import REPO_ROOT, apply_overrides, build_dataclass, check_field, load_raw, parse_value
 
 DEFAULT_CH3_SCENARIO = REPO_ROOT / "scenarios" / "ch3_sea_tracking.toml"
 PARAMS = ("inertia", "stiffness", "stiffness_cubic", "coupling_damping", "link_damping", "gravity_torque")
@@ -240,75 +240,70 @@ class Ch3Scenario:
         return json.loads(json.dumps(dataclasses.asdict(self)))
 
 
-def _check(cond: bool, where: str, allowed: str, value: Any) -> None:
-    if not cond:
-        raise ScenarioError(f"{where}: must be {allowed} (got {value!r})")
-
-
 def validate_ch3(s: Ch3Scenario) -> Ch3Scenario:
     """Range checks; raises ScenarioError naming the field."""
     import re
 
-    _check(bool(re.fullmatch(r"[A-Za-z0-9_.=,+\-]+", s.name)), "name", "letters, digits and _.=,+- only", s.name)
-    _check(s.seed >= 0, "seed", ">= 0", s.seed)
-    _check(s.kind == "ch3_tracking", "kind", "'ch3_tracking'", s.kind)
-    _check(len(s.eps) >= 1 and all(e > 0 for e in s.eps), "eps", "a non-empty list of values > 0 s", list(s.eps))
+    check_field(bool(re.fullmatch(r"[A-Za-z0-9_.=,+\-]+", s.name)), "name", "letters, digits and _.=,+- only", s.name)
+    check_field(s.seed >= 0, "seed", ">= 0", s.seed)
+    check_field(s.kind == "ch3_tracking", "kind", "'ch3_tracking'", s.kind)
+    check_field(len(s.eps) >= 1 and all(e > 0 for e in s.eps), "eps", "a non-empty list of values > 0 s", list(s.eps))
     u = s.uncertainty
     for sec in ("plant", "nominal"):
         p = getattr(s, sec)
         for name in PARAMS:
             v = getattr(p, name)
             positive = name in ("inertia", "stiffness", "coupling_damping")
-            _check(v > 0 if positive else v >= 0, f"{sec}.{name}", "> 0" if positive else ">= 0", v)
+            check_field(v > 0 if positive else v >= 0, f"{sec}.{name}", "> 0" if positive else ">= 0", v)
     for name in PARAMS:
         box = getattr(u, name)
-        _check(len(box) == 2 and box[0] <= box[1], f"uncertainty.{name}", "[min, max] with min <= max", list(box))
+        check_field(len(box) == 2 and box[0] <= box[1], f"uncertainty.{name}", "[min, max] with min <= max", list(box))
         v = getattr(s.plant, name)
-        _check(box[0] <= v <= box[1], f"plant.{name}", f"in uncertainty.{name} = [{box[0]:g}, {box[1]:g}]", v)
-    _check(u.inertia[0] > 0 and u.coupling_damping[0] > 0, "uncertainty.inertia",
+        check_field(box[0] <= v <= box[1], f"plant.{name}", f"in uncertainty.{name} = [{box[0]:g}, {box[1]:g}]", v)
+    check_field(u.inertia[0] > 0 and u.coupling_damping[0] > 0, "uncertainty.inertia",
            "> 0 (and uncertainty.coupling_damping > 0) at the lower end", list(u.inertia))
-    _check(u.disturbance_max >= 0, "uncertainty.disturbance_max", ">= 0 N m", u.disturbance_max)
+    check_field(u.disturbance_max >= 0, "uncertainty.disturbance_max", ">= 0 N m", u.disturbance_max)
     d = s.disturbance
-    _check(len(d.amplitude) == len(d.omega) == len(d.phase), "disturbance.omega",
+    check_field(len(d.amplitude) == len(d.omega) == len(d.phase), "disturbance.omega",
            "as many values as disturbance.amplitude and disturbance.phase", list(d.omega))
-    _check(sum(abs(a) for a in d.amplitude) <= u.disturbance_max + 1e-12, "disturbance.amplitude",
+    check_field(sum(abs(a) for a in d.amplitude) <= u.disturbance_max + 1e-12, "disturbance.amplitude",
            f"of total size <= uncertainty.disturbance_max = {u.disturbance_max:g}", list(d.amplitude))
     r = s.reference
-    _check(len(r.amplitude) == len(r.omega) and len(r.omega) >= 1, "reference.omega",
+    check_field(len(r.amplitude) == len(r.omega) and len(r.omega) >= 1, "reference.omega",
            "as many values as reference.amplitude (>= 1)", list(r.omega))
-    _check(all(w > 0 for w in r.omega), "reference.omega", "> 0 rad/s", list(r.omega))
+    check_field(all(w > 0 for w in r.omega), "reference.omega", "> 0 rad/s", list(r.omega))
     c = s.controller
-    _check(c.alpha1 > 0, "controller.alpha1", "> 0", c.alpha1)
-    _check(c.alpha2 > 0, "controller.alpha2", "> 0", c.alpha2)
-    _check(c.alpha1 ** 2 >= 4 * c.alpha2, "controller.alpha2", f"<= alpha1^2/4 = {c.alpha1 ** 2 / 4:g} (real roots)",
+    check_field(c.alpha1 > 0, "controller.alpha1", "> 0", c.alpha1)
+    check_field(c.alpha2 > 0, "controller.alpha2", "> 0", c.alpha2)
+    check_field(c.alpha1 ** 2 >= 4 * c.alpha2, "controller.alpha2", f"<= alpha1^2/4 = {c.alpha1 ** 2 / 4:g} (real roots)",
            c.alpha2)
-    _check(c.surface_slope > 0, "controller.surface_slope", "> 0", c.surface_slope)
-    _check(c.region_cs > 0, "controller.region_cs", "> 0", c.region_cs)
-    _check(c.region_cz > 0, "controller.region_cz", "> 0", c.region_cz)
-    _check(c.projection_cs >= c.region_cs, "controller.projection_cs", f">= controller.region_cs = {c.region_cs:g}",
+    check_field(c.surface_slope > 0, "controller.surface_slope", "> 0", c.surface_slope)
+    check_field(c.region_cs > 0, "controller.region_cs", "> 0", c.region_cs)
+    check_field(c.region_cz > 0, "controller.region_cz", "> 0", c.region_cz)
+    check_field(c.projection_cs >= c.region_cs, "controller.projection_cs", f">= controller.region_cs = {c.region_cs:g}",
            c.projection_cs)
-    _check(len(c.z_range) == 2 and c.z_range[0] < c.z_range[1], "controller.z_range", "[z_min, z_max] with z_min < z_max",
+    check_field(len(c.z_range) == 2 and c.z_range[0] < c.z_range[1], "controller.z_range", "[z_min, z_max] with z_min < z_max",
            list(c.z_range))
-    _check(c.z_range[0] <= s.initial.z0 <= c.z_range[1], "initial.z0", f"in controller.z_range = {list(c.z_range)}",
+    check_field(c.z_range[0] <= s.initial.z0 <= c.z_range[1], "initial.z0", f"in controller.z_range = {list(c.z_range)}",
            s.initial.z0)
-    _check(c.reach_margin >= 0, "controller.reach_margin", ">= 0", c.reach_margin)
-    _check(c.design_margin >= 0, "controller.design_margin", ">= 0", c.design_margin)
-    _check(c.design_samples >= 5, "controller.design_samples", ">= 5", c.design_samples)
+    check_field(c.reach_margin >= 0, "controller.reach_margin", ">= 0", c.reach_margin)
+    check_field(c.design_margin >= 0, "controller.design_margin", ">= 0", c.design_margin)
+    check_field(c.design_samples >= 5, "controller.design_samples", ">= 5", c.design_samples)
     for name in ("s1", "s2", "mu1"):
-        _check(getattr(c, name) >= 0, f"controller.{name}", ">= 0 (0 = computed)", getattr(c, name))
-    _check(c.switching in ("sgn", "sat"), "controller.switching", "'sgn' or 'sat'", c.switching)
-    _check(c.mu > 0, "controller.mu", "> 0", c.mu)
-    _check(0 < c.control_dt <= 0.01, "controller.control_dt", "in (0, 0.01] s", c.control_dt)
+        check_field(getattr(c, name) >= 0, f"controller.{name}", ">= 0 (0 = computed)", getattr(c, name))
+    check_field(c.switching in ("sgn", "sat"), "controller.switching", "'sgn' or 'sat'", c.switching)
+    check_field(c.mu > 0, "controller.mu", "> 0", c.mu)
+    check_field(0 < c.control_dt <= 0.01, "controller.control_dt", "in (0, 0.01] s", c.control_dt)
     i = s.initial
-    _check(len(i.e0) == 2, "initial.e0", "two values (e1, e2)", list(i.e0))
-    _check(len(i.e_hat0) == 2, "initial.e_hat0", "two values (e1_hat, e2_hat)", list(i.e_hat0))
+    check_field(len(i.e0) == 2, "initial.e0", "two values (e1, e2)", list(i.e0))
+    check_field(len(i.e_hat0) == 2, "initial.e_hat0", "two values (e1_hat, e2_hat)", list(i.e_hat0))
     si = s.sim
-    _check(si.duration > 0, "sim.duration", "> 0 s", si.duration)
-    _check(si.plant_substeps >= 1, "sim.plant_substeps", ">= 1", si.plant_substeps)
-    _check(si.max_abs_state > 0, "sim.max_abs_state", "> 0", si.max_abs_state)
-    _check(len(si.window) == 2, "sim.window", "two numbers [a, b] (b = 0 means the duration)", list(si.window))
+    check_field(si.duration > 0, "sim.duration", "> 0 s", si.duration)
+    check_field(si.plant_substeps >= 1, "sim.plant_substeps", ">= 1", si.plant_substeps)
+    check_field(si.max_abs_state > 0, "sim.max_abs_state", "> 0", si.max_abs_state)
+    check_field(len(si.window) == 2, "sim.window", "two numbers [a, b] (b = 0 means the duration)", list(si.window))
     a, b = s.window
-    _check(0 <= a < b <= si.duration + 1e-12, "sim.window", f"0 <= a < b <= sim.duration = {si.duration:g} s",
+    check_field(0 <= a < b <= si.duration + 1e-12, "sim.window", f"0 <= a < b <= sim.duration = {si.duration:g} s",
            list(si.window))
     return s
 

@@ -81,12 +81,6 @@ class Ch4Design:
     region_norm: str = "componentwise"
     projection: str = "radial"
 
-    def rho(self, qd: np.ndarray) -> np.ndarray:
-        """rho_i(qd) for velocities of shape (..., n)."""
-        n = qd.shape[-1]
-        j, k = np.triu_indices(n)
-        return self.rho_const + np.abs(qd[..., j] * qd[..., k]) @ self.rho_quad.T
-
 
 
 # Workspace rows (each of length n). 0-4 are the observer's stacked input z.

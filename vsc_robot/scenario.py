@@ -302,7 +302,8 @@ def build_dataclass(cls: type, raw: Any, where: str) -> Any:
     return cls(**kwargs)
 
 
-def _check(cond: bool, where: str, allowed: str, value: Any) -> None:
+def check_field(cond: bool, where: str, allowed: str, value: Any) -> None:
+    """Raises ScenarioError ``"<where>: must be <allowed> (got <value>)"`` unless ``cond``."""
     if not cond:
         raise ScenarioError(f"{where}: must be {allowed} (got {value!r})")
 
@@ -311,77 +312,77 @@ def validate(s: Scenario) -> Scenario:
     """Range checks that do not need the model; raises ScenarioError naming the field."""
     import re
 
-    _check(bool(re.fullmatch(r"[A-Za-z0-9_.=,+\-]+", s.name)), "name",
+    check_field(bool(re.fullmatch(r"[A-Za-z0-9_.=,+\-]+", s.name)), "name",
            "letters, digits and _.=,+- only", s.name)
-    _check(s.seed >= 0, "seed", ">= 0", s.seed)
+    check_field(s.seed >= 0, "seed", ">= 0", s.seed)
     p = s.plant
-    _check(p.payload >= 0, "plant.payload", ">= 0 kg", p.payload)
-    _check(p.inertia in ("exact", "thesis"), "plant.inertia", "'exact' or 'thesis'", p.inertia)
-    _check(0 < p.physics_dt <= 0.01, "plant.physics_dt", "in (0, 0.01] s", p.physics_dt)
-    _check(p.gravity >= 0, "plant.gravity", ">= 0 m/s^2", p.gravity)
-    _check(p.joint_damping >= 0, "plant.joint_damping", ">= 0 N m s/rad", p.joint_damping)
+    check_field(p.payload >= 0, "plant.payload", ">= 0 kg", p.payload)
+    check_field(p.inertia in ("exact", "thesis"), "plant.inertia", "'exact' or 'thesis'", p.inertia)
+    check_field(0 < p.physics_dt <= 0.01, "plant.physics_dt", "in (0, 0.01] s", p.physics_dt)
+    check_field(p.gravity >= 0, "plant.gravity", ">= 0 m/s^2", p.gravity)
+    check_field(p.joint_damping >= 0, "plant.joint_damping", ">= 0 N m s/rad", p.joint_damping)
     n = s.nominal
-    _check(n.payload_min >= 0, "nominal.payload_min", ">= 0 kg", n.payload_min)
-    _check(n.payload_max >= n.payload_min, "nominal.payload_max", f">= nominal.payload_min = {n.payload_min}",
+    check_field(n.payload_min >= 0, "nominal.payload_min", ">= 0 kg", n.payload_min)
+    check_field(n.payload_max >= n.payload_min, "nominal.payload_max", f">= nominal.payload_min = {n.payload_min}",
            n.payload_max)
-    _check(n.payload_min <= n.payload <= n.payload_max, "nominal.payload",
+    check_field(n.payload_min <= n.payload <= n.payload_max, "nominal.payload",
            f"in [{n.payload_min}, {n.payload_max}] kg", n.payload)
     pa = s.path
-    _check(pa.kind == "cosine", "path.kind", "'cosine'", pa.kind)
-    _check(pa.omega > 0, "path.omega", "> 0 rad/s", pa.omega)
-    _check(len(pa.q0_deg) == len(pa.amplitude_deg), "path.amplitude_deg",
+    check_field(pa.kind == "cosine", "path.kind", "'cosine'", pa.kind)
+    check_field(pa.omega > 0, "path.omega", "> 0 rad/s", pa.omega)
+    check_field(len(pa.q0_deg) == len(pa.amplitude_deg), "path.amplitude_deg",
            f"a list of {len(pa.q0_deg)} values (one per joint, like path.q0_deg)", list(pa.amplitude_deg))
     c = s.controller
-    _check(c.eps > 0, "controller.eps", "> 0 s", c.eps)
-    _check(c.alpha1 > 0, "controller.alpha1", "> 0", c.alpha1)
-    _check(c.alpha2 > 0, "controller.alpha2", "> 0", c.alpha2)
-    _check(c.alpha1 ** 2 >= 4 * c.alpha2, "controller.alpha2",
+    check_field(c.eps > 0, "controller.eps", "> 0 s", c.eps)
+    check_field(c.alpha1 > 0, "controller.alpha1", "> 0", c.alpha1)
+    check_field(c.alpha2 > 0, "controller.alpha2", "> 0", c.alpha2)
+    check_field(c.alpha1 ** 2 >= 4 * c.alpha2, "controller.alpha2",
            f"<= alpha1^2/4 = {c.alpha1 ** 2 / 4:g} (real observer roots)", c.alpha2)
-    _check(all(m > 0 for m in c.surface_slope), "controller.surface_slope", "> 0 per joint", list(c.surface_slope))
-    _check(c.switching in ("sgn", "sat"), "controller.switching", "'sgn' or 'sat'", c.switching)
-    _check(c.mu > 0, "controller.mu", "> 0 rad/s", c.mu)
-    _check(c.control_dt >= 0, "controller.control_dt", ">= 0 s (0 = physics step)", c.control_dt)
+    check_field(all(m > 0 for m in c.surface_slope), "controller.surface_slope", "> 0 per joint", list(c.surface_slope))
+    check_field(c.switching in ("sgn", "sat"), "controller.switching", "'sgn' or 'sat'", c.switching)
+    check_field(c.mu > 0, "controller.mu", "> 0 rad/s", c.mu)
+    check_field(c.control_dt >= 0, "controller.control_dt", ">= 0 s (0 = physics step)", c.control_dt)
     if c.control_dt:
         ratio = c.control_dt / p.physics_dt
-        _check(abs(ratio - round(ratio)) < 1e-9 * max(1.0, ratio) and round(ratio) >= 1, "controller.control_dt",
+        check_field(abs(ratio - round(ratio)) < 1e-9 * max(1.0, ratio) and round(ratio) >= 1, "controller.control_dt",
                f"a whole multiple of plant.physics_dt = {p.physics_dt:g} s", c.control_dt)
-    _check(c.region_cs > 0, "controller.region_cs", "> 0", c.region_cs)
-    _check(c.region_cz > 0, "controller.region_cz", "> 0", c.region_cz)
-    _check(c.region_norm in ("componentwise", "euclidean"), "controller.region_norm",
+    check_field(c.region_cs > 0, "controller.region_cs", "> 0", c.region_cs)
+    check_field(c.region_cz > 0, "controller.region_cz", "> 0", c.region_cz)
+    check_field(c.region_norm in ("componentwise", "euclidean"), "controller.region_norm",
            "'componentwise' or 'euclidean'", c.region_norm)
-    _check(c.projection_cs >= c.region_cs, "controller.projection_cs", f">= controller.region_cs = {c.region_cs}",
+    check_field(c.projection_cs >= c.region_cs, "controller.projection_cs", f">= controller.region_cs = {c.region_cs}",
            c.projection_cs)
-    _check(c.projection_cz >= c.region_cz, "controller.projection_cz", f">= controller.region_cz = {c.region_cz}",
+    check_field(c.projection_cz >= c.region_cz, "controller.projection_cz", f">= controller.region_cz = {c.region_cz}",
            c.projection_cz)
-    _check(c.nominal_projection in ("radial", "none"), "controller.nominal_projection", "'radial' or 'none'",
+    check_field(c.nominal_projection in ("radial", "none"), "controller.nominal_projection", "'radial' or 'none'",
            c.nominal_projection)
     if c.sat_a_min and c.sat_a_max:
-        _check(all(a <= b for a, b in zip(c.sat_a_min, c.sat_a_max)), "controller.sat_a_max",
+        check_field(all(a <= b for a, b in zip(c.sat_a_min, c.sat_a_max)), "controller.sat_a_max",
                ">= controller.sat_a_min per joint", list(c.sat_a_max))
     if c.sat_b_min and c.sat_b_max:
-        _check(all(a <= b for a, b in zip(c.sat_b_min, c.sat_b_max)), "controller.sat_b_max",
+        check_field(all(a <= b for a, b in zip(c.sat_b_min, c.sat_b_max)), "controller.sat_b_max",
                ">= controller.sat_b_min per joint", list(c.sat_b_max))
-        _check(all(a >= 0 for a in c.sat_b_min), "controller.sat_b_min", ">= 0 per joint", list(c.sat_b_min))
-    _check(all(b >= 0 for b in c.beta), "controller.beta", ">= 0 per joint", list(c.beta))
-    _check(all(g > 0 for g in c.gamma), "controller.gamma", "> 0 per joint", list(c.gamma))
-    _check(c.design_domain in ("limits", "region"), "controller.design_domain", "'limits' or 'region'",
+        check_field(all(a >= 0 for a in c.sat_b_min), "controller.sat_b_min", ">= 0 per joint", list(c.sat_b_min))
+    check_field(all(b >= 0 for b in c.beta), "controller.beta", ">= 0 per joint", list(c.beta))
+    check_field(all(g > 0 for g in c.gamma), "controller.gamma", "> 0 per joint", list(c.gamma))
+    check_field(c.design_domain in ("limits", "region"), "controller.design_domain", "'limits' or 'region'",
            c.design_domain)
-    _check(c.design_margin >= 0, "controller.design_margin", ">= 0", c.design_margin)
+    check_field(c.design_margin >= 0, "controller.design_margin", ">= 0", c.design_margin)
     i = s.initial
     if isinstance(i.e_hat0, str):
-        _check(i.e_hat0 in ("zero", "matched"), "initial.e_hat0", "'zero', 'matched' or a list of 2n numbers",
+        check_field(i.e_hat0 in ("zero", "matched"), "initial.e_hat0", "'zero', 'matched' or a list of 2n numbers",
                i.e_hat0)
     se = s.sensor
-    _check(se.noise_std >= 0, "sensor.noise_std", ">= 0 rad", se.noise_std)
-    _check(se.quantization >= 0, "sensor.quantization", ">= 0 rad", se.quantization)
+    check_field(se.noise_std >= 0, "sensor.noise_std", ">= 0 rad", se.noise_std)
+    check_field(se.quantization >= 0, "sensor.quantization", ">= 0 rad", se.quantization)
     si = s.sim
-    _check(si.duration > 0, "sim.duration", "> 0 s", si.duration)
-    _check(len(si.window) == 2, "sim.window", "two numbers [a, b] (b = 0 means the duration)", list(si.window))
+    check_field(si.duration > 0, "sim.duration", "> 0 s", si.duration)
+    check_field(len(si.window) == 2, "sim.window", "two numbers [a, b] (b = 0 means the duration)", list(si.window))
     a, b = s.window
-    _check(0 <= a < b <= si.duration + 1e-12, "sim.window", f"0 <= a < b <= sim.duration = {si.duration:g} s",
+    check_field(0 <= a < b <= si.duration + 1e-12, "sim.window", f"0 <= a < b <= sim.duration = {si.duration:g} s",
            list(si.window))
-    _check(si.sigma_threshold > 0, "sim.sigma_threshold", "> 0", si.sigma_threshold)
-    _check(si.max_abs_velocity > 0, "sim.max_abs_velocity", "> 0 rad/s", si.max_abs_velocity)
+    check_field(si.sigma_threshold > 0, "sim.sigma_threshold", "> 0", si.sigma_threshold)
+    check_field(si.max_abs_velocity > 0, "sim.max_abs_velocity", "> 0 rad/s", si.max_abs_velocity)
     return s
 
 
@@ -399,14 +400,14 @@ def validate_dims(s: Scenario, n_joints: int) -> None:
         "controller.sat_b_max": c.sat_b_max, "controller.gamma": c.gamma,
     }
     for where, vals in list(per_joint.items()) + [(k, v) for k, v in optional.items() if v]:
-        _check(len(vals) == n_joints, where, f"a list of {n_joints} values (one per joint)", list(vals))
+        check_field(len(vals) == n_joints, where, f"a list of {n_joints} values (one per joint)", list(vals))
     if c.rho_quad:
         npairs = n_joints * (n_joints + 1) // 2
-        _check(len(c.rho_quad) == n_joints and all(len(r) == npairs for r in c.rho_quad), "controller.rho_quad",
+        check_field(len(c.rho_quad) == n_joints and all(len(r) == npairs for r in c.rho_quad), "controller.rho_quad",
                f"{n_joints} lists of {npairs} coefficients (j <= k)", [list(r) for r in c.rho_quad])
-    _check(len(s.initial.e0) == 2 * n_joints, "initial.e0", f"a list of {2 * n_joints} values", list(s.initial.e0))
+    check_field(len(s.initial.e0) == 2 * n_joints, "initial.e0", f"a list of {2 * n_joints} values", list(s.initial.e0))
     if not isinstance(s.initial.e_hat0, str):
-        _check(len(s.initial.e_hat0) == 2 * n_joints, "initial.e_hat0", f"a list of {2 * n_joints} values",
+        check_field(len(s.initial.e_hat0) == 2 * n_joints, "initial.e_hat0", f"a list of {2 * n_joints} values",
                list(s.initial.e_hat0))
 
 
