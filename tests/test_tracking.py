@@ -80,7 +80,11 @@ def test_same_scenario_and_seed_give_identical_metrics():
     assert c["tracking_error_max"] != a["tracking_error_max"]  # the seed does drive the noise
 
 
-def test_control_period_multiple_of_physics_step_still_tracks():
-    m = run(**{"controller.control_dt": 5e-4, "controller.eps": 0.005})
-    assert max(m["tracking_error_max"]) < 0.05
-    assert math.isclose(m["control_dt"], 5e-4)
+def test_control_period_up_to_a_fifth_of_eps_still_tracks():
+    # control_dt / eps = 0.2: the exact observer discretization keeps the loop accurate and stable.
+    fine = run()
+    coarse = run(**{"controller.control_dt": 1e-3, "controller.eps": 0.005})
+    assert math.isclose(coarse["control_dt"], 1e-3)
+    assert max(coarse["tracking_error_max"]) < 0.02
+    assert np.all(np.array(coarse["tracking_error_max"]) < 1.5 * np.array(fine["tracking_error_max"]))
+    assert max(coarse["peak_velocity"]) < 1.1 * max(fine["peak_velocity"])
