@@ -74,7 +74,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     rt = m["reaching_time"]
     print(f"saturated_fraction={m['saturated_fraction']:.4g}  reaching_time="
           + (f"{rt:.4g} s" if rt is not None else "not reached")
-          + f"  ({res.n_steps} steps in {res.wall_time_s:.2f} s, {res.wall_time_s / res.n_steps * 1e6:.1f} us/step)")
+          + f"  ({res.n_steps} control steps in {res.wall_time_s:.2f} s wall time)")
     print(f"wrote {res.directory}/")
     return 0
 
