@@ -83,21 +83,26 @@ class Ch4Design:
 
 
 
-# Workspace rows (each of length n). 0-4 are the observer's stacked input z.
+# One workspace of shape (_NROWS_FIXED + n, n) holds state, signals, parameters and scratch, so each
+# kernel takes few arguments (numba's dispatch costs ~0.1 us per array argument, per step).
+# Rows 0-4 are the observer's stacked input z.
 _E1H, _E2H, _E1P, _DP, _E1N = 0, 1, 2, 3, 4
 _SIG0 = 5  # signal rows _SIG0 .. _SIG0 + len(SIGNALS) - 1, in SIGNALS order
 _QP, _VP, _W, _T1, _T2, _FLAG = 16, 17, 18, 19, 20, 21
-_NROWS = 22
-# Parameter rows.
+_PAR0 = 22  # 11 per-joint parameter rows (indices below)
 _M, _BETA, _RHO_C, _SA_LO, _SA_HI, _SB_LO, _SB_HI, _Q0, _C0, _C1, _C2 = range(11)
-# Scalar parameters.
+_SC0 = 33  # 7 scalar parameters, one per row in column 0 (indices below)
 _OMEGA, _CS, _CZ, _NORM2, _PROJ, _SAT, _MU = range(7)
+_CH0 = 40  # scratch: F01, F02, then the Cholesky factor of H0 (n rows)
+_NROWS_FIXED = 42
 
 
 @numba.njit(cache=True, nogil=True)
-def _pre(t, q_meas, ws, par, sc, k_obs):
+def _pre(t, q_meas, ws, k_obs):
     """Path, observer update and projection; leaves the evaluation point in rows _QP, _VP."""
     n = ws.shape[1]
+    par = ws[_PAR0:_PAR0 + 11]
+    sc = ws[_SC0:_SC0 + 7, 0]
     c = math.cos(sc[_OMEGA] * t)
     s = math.sin(sc[_OMEGA] * t)
     for i in range(n):
@@ -150,7 +155,7 @@ def _pre(t, q_meas, ws, par, sc, k_obs):
 
 @numba.njit(cache=True, nogil=True)
 def _chol_solve(chol, b, out):
-    """Solves L L^T x = b for x into ``out`` (L lower-triangular in ``chol``)."""
+    """Solves L L^T x = b for x into ``out`` (L lower-triangular in the first n rows of ``chol``)."""
     n = b.shape[0]
     for i in range(n):
         acc = b[i]
@@ -165,13 +170,17 @@ def _chol_solve(chol, b, out):
 
 
 @numba.njit(cache=True, nogil=True)
-def _post(ws, par, sc, rho_quad, pair_j, pair_k, h0, nle, g0, chol):
+def _post(ws, rho_quad, h0, nle, g0):
     """The saturated law from H0, C0 v + g0, g0 at the evaluation point.
 
     Leaves tau in its signal row, the observer drift in row _DP, the other signals filled.
-    ``chol`` is scratch of shape (n + 2, n).
     """
     n = ws.shape[1]
+    par = ws[_PAR0:_PAR0 + 11]
+    sc = ws[_SC0:_SC0 + 7, 0]
+    f01 = ws[_CH0]
+    f02 = ws[_CH0 + 1]
+    chol = ws[_CH0 + 2:_CH0 + 2 + n]
     # Cholesky of H0 (upper triangle as Pinocchio fills it) into the lower triangle of chol.
     for i in range(n):
         for j in range(i + 1):
@@ -179,8 +188,6 @@ def _post(ws, par, sc, rho_quad, pair_j, pair_k, h0, nle, g0, chol):
             for k in range(j):
                 acc -= chol[i, k] * chol[j, k]
             chol[i, j] = math.sqrt(acc) if i == j else acc / chol[j, j]
-    f01 = chol[n]
-    f02 = chol[n + 1]
     for i in range(n):
         ws[_T2, i] = g0[i] - nle[i]  # -C0 v
     _chol_solve(chol, ws[_T2], f01)
@@ -197,8 +204,11 @@ def _post(ws, par, sc, rho_quad, pair_j, pair_k, h0, nle, g0, chol):
         a_raw = m * e2h + f01[i]
         a = min(max(a_raw, par[_SA_LO, i]), par[_SA_HI, i])
         rho = par[_RHO_C, i]
-        for p in range(pair_j.shape[0]):
-            rho += rho_quad[i, p] * abs(ws[_T1, pair_j[p]] * ws[_T1, pair_k[p]])
+        p = 0
+        for j in range(n):  # pairs j <= k in row-major order, as np.triu_indices
+            for k in range(j, n):
+                rho += rho_quad[i, p] * abs(ws[_T1, j] * ws[_T1, k])
+                p += 1
         b_raw = rho + par[_BETA, i]
         b = min(max(b_raw, par[_SB_LO, i]), par[_SB_HI, i])
         if sc[_SAT] > 0.0:
@@ -252,25 +262,23 @@ class SlidingModeController:
         self.switching = switching
         self.mu = mu
         self._all_terms, self._h0, self._nle, self._g0 = nominal.all_terms_views()
-        self._chol = np.zeros((n + 2, n))
         self._k_obs = stacked_update_matrix(discretize(eps, alpha1, alpha2, control_dt), n)
         a, w = path.amplitude, path.omega
-        self._par = np.ascontiguousarray(np.stack([
-            design.surface_slope, design.beta, design.rho_const, design.sat_a_min, design.sat_a_max,
-            design.sat_b_min, design.sat_b_max, path.q0, a, a * w, a * w * w]).astype(float))
+        self._par = np.stack([design.surface_slope, design.beta, design.rho_const, design.sat_a_min,
+                              design.sat_a_max, design.sat_b_min, design.sat_b_max, path.q0, a, a * w,
+                              a * w * w]).astype(float)
         self._sc = np.array([w, design.projection_cs, design.projection_cz,
                              1.0 if design.region_norm == "euclidean" else 0.0,
                              1.0 if design.projection == "radial" else 0.0,
                              1.0 if switching == "sat" else 0.0, mu])
         self._rho_quad = np.ascontiguousarray(design.rho_quad, dtype=float).reshape(n, -1)
-        pj, pk = np.triu_indices(n)
-        self._pair_j, self._pair_k = pj.astype(np.int64), pk.astype(np.int64)
-        self._ws = np.zeros((_NROWS, n))
+        self._ws = np.zeros((_NROWS_FIXED + n, n))
         ws = self._ws
         # Row views created once: the hot loop only indexes attributes.
         self.signals = ws[_SIG0:_SIG0 + len(SIGNALS)]
         self._q_p, self._v_p = ws[_QP], ws[_VP]
         self._tau_row = ws[_SIG0 + 7]
+        self.reset(np.zeros(2 * n))
 
     def reset(self, e_hat0: np.ndarray) -> None:
         """Sets the observer's initial estimate.
@@ -280,6 +288,8 @@ class SlidingModeController:
         """
         e_hat0 = np.asarray(e_hat0, float).reshape(self.n_joints, 2)
         self._ws[:] = 0.0
+        self._ws[_PAR0:_PAR0 + 11] = self._par
+        self._ws[_SC0:_SC0 + 7, 0] = self._sc
         self._ws[_E1H] = e_hat0[:, 0]
         self._ws[_E2H] = e_hat0[:, 1]
 
@@ -294,8 +304,7 @@ class SlidingModeController:
             tau, shape (n,), N m (a fresh array).
         """
         ws = self._ws
-        _pre(t, q_meas, ws, self._par, self._sc, self._k_obs)
+        _pre(t, q_meas, ws, self._k_obs)
         self._all_terms(self._q_p, self._v_p)
-        _post(ws, self._par, self._sc, self._rho_quad, self._pair_j, self._pair_k, self._h0, self._nle, self._g0,
-              self._chol)
+        _post(ws, self._rho_quad, self._h0, self._nle, self._g0)
         return self._tau_row.copy()

@@ -31,15 +31,15 @@ def substeps(control_dt: float, physics_dt: float) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def _record(k, qpos, qvel, signals, tau, ctrl, q_log, qd_log, sig_log):
-    """Copies step k's state and signals into the logs and holds tau on the actuators (one call)."""
+def _record(k, qpos, qvel, signals, tau, ctrl, log):
+    """Copies step k's state and signals into row k of the log and holds tau on the actuators (one call)."""
     for i in range(qpos.shape[0]):
-        q_log[k, i] = qpos[i]
-        qd_log[k, i] = qvel[i]
+        log[k, 0, i] = qpos[i]
+        log[k, 1, i] = qvel[i]
         ctrl[i] = tau[i]
     for r in range(signals.shape[0]):
         for i in range(signals.shape[1]):
-            sig_log[k, r, i] = signals[r, i]
+            log[k, 2 + r, i] = signals[r, i]
 
 
 def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, duration: float,
@@ -69,10 +69,9 @@ def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, durat
     n = plant.n_joints
     plant.reset(q0, qd0)
     t = np.arange(n_steps) * control_dt
-    q_log = np.empty((n_steps, n))
-    qd_log = np.empty((n_steps, n))
+    log = np.empty((n_steps, 2 + controller.signals.shape[0], n))  # rows: q, qd, signals
+    q_log, qd_log, sig_log = log[:, 0], log[:, 1], log[:, 2:]
     qm_log = q_log if measure is None else np.empty((n_steps, n))
-    sig_log = np.empty((n_steps,) + controller.signals.shape)
     qpos, qvel, ctrl, signals = plant.qpos, plant.qvel, plant.ctrl, controller.signals
     advance = plant.advance
     for k in range(n_steps):
@@ -82,7 +81,7 @@ def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, durat
             q_meas = measure(k, qpos)
             qm_log[k] = q_meas
         tau = controller(k * control_dt, q_meas)
-        _record(k, qpos, qvel, signals, tau, ctrl, q_log, qd_log, sig_log)
+        _record(k, qpos, qvel, signals, tau, ctrl, log)
         advance(n_sub)
         if k % _CHECK_EVERY == 0:
             _check(k, k * control_dt, qvel, tau, max_abs_velocity)
