@@ -45,7 +45,8 @@ def plant_xml(s: Scenario, payload: float | None = None) -> str:
     """MJCF of the scenario's arm with ``payload`` (default: the true payload)."""
     p = s.plant
     return models.compose(p.model, p.payload if payload is None else payload, inertia=p.inertia,
-                          gravity=p.gravity, physics_dt=p.physics_dt, joint_damping=p.joint_damping)
+                          gravity=p.gravity, physics_dt=p.physics_dt, joint_damping=p.joint_damping,
+                          torque_limit=p.torque_limit)
 
 
 def nominal_model(s: Scenario, payload: float | None = None) -> NominalModel:
@@ -86,7 +87,9 @@ def build(s: Scenario) -> Setup:
     design = scenario_design(s, nominal, path)
     c = s.controller
     controller = SlidingModeController(nominal, path, design, eps=c.eps, alpha1=c.alpha1, alpha2=c.alpha2,
-                                       control_dt=s.control_dt, switching=c.switching, mu=c.mu)
+                                       control_dt=s.control_dt, switching=c.switching, mu=c.mu,
+                                       torque_limit=np.asarray(s.plant.torque_limit, float) if s.plant.torque_limit
+                                       else None)
     e0 = np.asarray(s.initial.e0, float).reshape(n, 2)
     th_d, th_d_dot, _ = path(0.0)
     q0 = th_d + e0[:, 0]

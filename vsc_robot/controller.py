@@ -18,7 +18,9 @@ F01 = -H0^-1 C0 qd, F02 = -H0^-1 g0 are the nominal velocity and gravity
 terms. ``p`` is the point where the nominal functions are evaluated: the
 estimate projected radially onto Omega_s (|e1| <= c_z, |sigma| <= c_s), which
 makes F0 globally bounded during the observer's peaking (``projection="none"``
-evaluates at the raw estimate).
+evaluates at the raw estimate). With actuator limits L (not in the thesis) the
+command is clamped, tau_i = sat[-L_i, L_i]([H0 u]_i), and the observer is fed the
+clamped torque: G0 tau instead of u.
 
 Implementation: one Pinocchio pass per step (``computeAllTerms``) gives H0(p),
 C0 v_p + g0 and g0 at the evaluation point; with a Cholesky factorization of
@@ -89,19 +91,20 @@ class Ch4Design:
 _E1H, _E2H, _E1P, _DP, _E1N = 0, 1, 2, 3, 4
 _SIG0 = 5  # signal rows _SIG0 .. _SIG0 + len(SIGNALS) - 1, in SIGNALS order
 _QP, _VP, _W, _T1, _T2, _FLAG = 16, 17, 18, 19, 20, 21
-_PAR0 = 22  # 11 per-joint parameter rows (indices below)
-_M, _BETA, _RHO_C, _SA_LO, _SA_HI, _SB_LO, _SB_HI, _Q0, _C0, _C1, _C2 = range(11)
-_SC0 = 33  # 7 scalar parameters, one per row in column 0 (indices below)
+_PAR0 = 22  # _NPAR per-joint parameter rows (indices below)
+_M, _BETA, _RHO_C, _SA_LO, _SA_HI, _SB_LO, _SB_HI, _Q0, _C0, _C1, _C2, _TAU_MAX = range(12)
+_NPAR = 12
+_SC0 = 34  # 7 scalar parameters, one per row in column 0 (indices below)
 _OMEGA, _CS, _CZ, _NORM2, _PROJ, _SAT, _MU = range(7)
-_CH0 = 40  # scratch: F01, F02, then the Cholesky factor of H0 (n rows)
-_NROWS_FIXED = 42
+_CH0 = 41  # scratch: F01, F02, then the Cholesky factor of H0 (n rows)
+_NROWS_FIXED = 43
 
 
 @numba.njit(cache=True, nogil=True)
 def _pre(t, q_meas, ws, k_obs):
     """Path, observer update and projection; leaves the evaluation point in rows _QP, _VP."""
     n = ws.shape[1]
-    par = ws[_PAR0:_PAR0 + 11]
+    par = ws[_PAR0:_PAR0 + _NPAR]
     sc = ws[_SC0:_SC0 + 7, 0]
     c = math.cos(sc[_OMEGA] * t)
     s = math.sin(sc[_OMEGA] * t)
@@ -176,7 +179,7 @@ def _post(ws, rho_quad, h0, nle, g0):
     Leaves tau in its signal row, the observer drift in row _DP, the other signals filled.
     """
     n = ws.shape[1]
-    par = ws[_PAR0:_PAR0 + 11]
+    par = ws[_PAR0:_PAR0 + _NPAR]
     sc = ws[_SC0:_SC0 + 7, 0]
     f01 = ws[_CH0]
     f02 = ws[_CH0 + 1]
@@ -225,12 +228,23 @@ def _post(ws, rho_quad, h0, nle, g0):
         ws[_SIG0 + 6, i] = w - f02[i]
         ws[_SIG0 + 8, i] = 1.0 if a != a_raw else 0.0
         ws[_SIG0 + 9, i] = 1.0 if b != b_raw else 0.0
-    # tau = H0 u = H0 w + g0 (H0 symmetric: its upper triangle read both ways).
+    # tau = H0 u = H0 w + g0 (H0 symmetric: its upper triangle read both ways), within the actuator limits.
+    clamped = False
     for i in range(n):
         acc = g0[i]
         for j in range(n):
             acc += (h0[i, j] if i <= j else h0[j, i]) * ws[_W, j]
+        lim = par[_TAU_MAX, i]
+        if acc > lim:
+            acc, clamped = lim, True
+        elif acc < -lim:
+            acc, clamped = -lim, True
         ws[_SIG0 + 7, i] = acc
+    if clamped:
+        # The observer's drift with the torque actually applied: -theta_d'' + F01 + F02 + H0^-1 tau.
+        _chol_solve(chol, ws[_SIG0 + 7], ws[_T2])
+        for i in range(n):
+            ws[_DP, i] = -ws[_SIG0 + 2, i] + f01[i] + f02[i] + ws[_T2, i]
 
 
 class SlidingModeController:
@@ -246,11 +260,12 @@ class SlidingModeController:
         control_dt: Control period h, s; ``__call__`` is expected every h.
         switching: ``"sgn"`` or ``"sat"``.
         mu: Boundary-layer width for ``"sat"``, rad/s.
+        torque_limit: Actuator limits L_i, shape (n,), N m; None = unlimited.
     """
 
     def __init__(self, nominal: NominalModel, path: CosinePath, design: Ch4Design, *, eps: float,
                  alpha1: float = 2.0, alpha2: float = 1.0, control_dt: float, switching: str = "sgn",
-                 mu: float = 0.05):
+                 mu: float = 0.05, torque_limit: np.ndarray | None = None):
         n = nominal.n_joints
         if path.n_joints != n:
             raise ValueError(f"path has {path.n_joints} joints, nominal model {n}")
@@ -266,7 +281,7 @@ class SlidingModeController:
         a, w = path.amplitude, path.omega
         self._par = np.stack([design.surface_slope, design.beta, design.rho_const, design.sat_a_min,
                               design.sat_a_max, design.sat_b_min, design.sat_b_max, path.q0, a, a * w,
-                              a * w * w]).astype(float)
+                              a * w * w, np.full(n, np.inf) if torque_limit is None else torque_limit]).astype(float)
         self._sc = np.array([w, design.projection_cs, design.projection_cz,
                              1.0 if design.region_norm == "euclidean" else 0.0,
                              1.0 if design.projection == "radial" else 0.0,
@@ -288,7 +303,7 @@ class SlidingModeController:
         """
         e_hat0 = np.asarray(e_hat0, float).reshape(self.n_joints, 2)
         self._ws[:] = 0.0
-        self._ws[_PAR0:_PAR0 + 11] = self._par
+        self._ws[_PAR0:_PAR0 + _NPAR] = self._par
         self._ws[_SC0:_SC0 + 7, 0] = self._sc
         self._ws[_E1H] = e_hat0[:, 0]
         self._ws[_E2H] = e_hat0[:, 1]

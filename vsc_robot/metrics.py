@@ -77,6 +77,8 @@ def compute(traj: Trajectory, s: Scenario) -> dict:
         "saturated_fraction": float(sat_any.any(axis=1).mean()),
         "saturated_fraction_per_joint": sat_any.mean(axis=0).tolist(),
         "last_saturation_time": float(traj.t[np.flatnonzero(sat_any.any(axis=1))[-1]]) if sat_any.any() else None,
+        "torque_limited_fraction": (float(np.any(np.abs(traj.tau) >= np.asarray(s.plant.torque_limit) * (1 - 1e-12),
+                                                 axis=1).mean()) if s.plant.torque_limit else 0.0),
         "reaching_time": reaching_time(traj.t, true_sigma(traj, s.controller.surface_slope),
                                        s.sim.sigma_threshold),
         "reaching_time_estimate": reaching_time(traj.t, traj.sigma_hat, s.sim.sigma_threshold),

@@ -60,7 +60,7 @@ def thesis_link2_inertia(m2: float, lc2_link: float, l2: float, payload: float) 
 
 
 def compose(model: str = "two_link", payload: float = 0.0, *, inertia: str = "exact", gravity: float = 9.81,
-            physics_dt: float = 1e-4, joint_damping: float = 0.0) -> str:
+            physics_dt: float = 1e-4, joint_damping: float = 0.0, torque_limit: tuple[float, ...] = ()) -> str:
     """Returns the MJCF text of ``model`` carrying ``payload``.
 
     Args:
@@ -70,6 +70,7 @@ def compose(model: str = "two_link", payload: float = 0.0, *, inertia: str = "ex
         gravity: Gravity magnitude, m/s^2, along -z.
         physics_dt: Simulator time step, s.
         joint_damping: Viscous damping on every hinge, N m s/rad.
+        torque_limit: Per-motor clamp |tau_i| <= L_i, N m (MuJoCo ctrlrange); empty = none.
 
     Returns:
         Full-precision MJCF XML (dm_control writes 17 significant digits).
@@ -91,6 +92,14 @@ def compose(model: str = "two_link", payload: float = 0.0, *, inertia: str = "ex
     if joint_damping:
         for joint in root.find_all("joint"):
             joint.damping = float(joint_damping)
+    if torque_limit:
+        motors = root.find_all("actuator")
+        if len(motors) != len(torque_limit):
+            raise ScenarioError(f"plant.torque_limit: must be a list of {len(motors)} values (one per motor) "
+                                f"(got {list(torque_limit)!r})")
+        for motor, lim in zip(motors, torque_limit):
+            motor.ctrllimited = "true"
+            motor.ctrlrange = [-float(lim), float(lim)]
     return root.to_xml_string()
 
 

@@ -42,6 +42,9 @@ class PlantSpec:
         physics_dt: MuJoCo time step, s (> 0).
         gravity: Gravity magnitude, m/s^2 (>= 0).
         joint_damping: Viscous damping on every joint, N m s/rad (>= 0); 0 is the thesis' plant.
+        torque_limit: Actuator limits |tau_i| <= L_i, N m (> 0), one per joint; empty = none (the
+            thesis' plant). The motors clamp; the controller knows the limits, clamps its command
+            and feeds the applied torque to its observer.
     """
 
     model: str = "two_link"
@@ -50,6 +53,7 @@ class PlantSpec:
     physics_dt: float = 1e-4
     gravity: float = 9.81
     joint_damping: float = 0.0
+    torque_limit: Vec = ()
 
 
 @dataclass(frozen=True)
@@ -321,6 +325,8 @@ def validate(s: Scenario) -> Scenario:
     check_field(0 < p.physics_dt <= 0.01, "plant.physics_dt", "in (0, 0.01] s", p.physics_dt)
     check_field(p.gravity >= 0, "plant.gravity", ">= 0 m/s^2", p.gravity)
     check_field(p.joint_damping >= 0, "plant.joint_damping", ">= 0 N m s/rad", p.joint_damping)
+    check_field(all(x > 0 for x in p.torque_limit), "plant.torque_limit", "> 0 N m per joint (empty: none)",
+                list(p.torque_limit))
     n = s.nominal
     check_field(n.payload_min >= 0, "nominal.payload_min", ">= 0 kg", n.payload_min)
     check_field(n.payload_max >= n.payload_min, "nominal.payload_max", f">= nominal.payload_min = {n.payload_min}",
@@ -397,7 +403,7 @@ def validate_dims(s: Scenario, n_joints: int) -> None:
     optional = {
         "controller.beta": c.beta, "controller.rho_const": c.rho_const, "controller.sat_a_min": c.sat_a_min,
         "controller.sat_a_max": c.sat_a_max, "controller.sat_b_min": c.sat_b_min,
-        "controller.sat_b_max": c.sat_b_max, "controller.gamma": c.gamma,
+        "controller.sat_b_max": c.sat_b_max, "controller.gamma": c.gamma, "plant.torque_limit": s.plant.torque_limit,
     }
     for where, vals in list(per_joint.items()) + [(k, v) for k, v in optional.items() if v]:
         check_field(len(vals) == n_joints, where, f"a list of {n_joints} values (one per joint)", list(vals))
