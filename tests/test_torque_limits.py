@@ -47,3 +47,19 @@ def test_limited_commands_and_observer_fed_the_applied_torque():
 def test_bad_limits_name_the_field(limit, msg):
     with pytest.raises(ScenarioError, match=rf"^plant\.torque_limit: must be .*{msg}"):
         build(scenario.load("oh1994_two_link", {"plant.torque_limit": limit}))
+
+
+def test_effort_limits_of_the_real_arms():
+    # UR5 with its URDF effort limits and the sgn law: the limits clip chattering peaks, tracking holds.
+    s = scenario.load("ur5_effort_limited")
+    traj = simulate_setup(build(s))
+    m = metrics.compute(traj, s)
+    assert m["torque_limited_fraction"] > 0.01 and max(m["tracking_error_max"]) < 0.03
+    assert np.all(np.abs(traj.tau) <= np.array(s.plant.torque_limit) + 1e-9)
+    # Panda: the sgn law's chattering (peaks ~170 N m) exceeds its 87 N m limits and tracking is lost;
+    # the continuous law (the scenario's choice) tracks within the limits.
+    cont = scenario.load("panda_effort_limited")
+    m_cont = metrics.compute(simulate_setup(build(cont)), cont)
+    sgn = scenario.load("panda_effort_limited", {"controller.switching": "sgn"})
+    m_sgn = metrics.compute(simulate_setup(build(sgn)), sgn)
+    assert max(m_cont["tracking_error_max"]) < 0.03 < 0.1 < max(m_sgn["tracking_error_max"])
