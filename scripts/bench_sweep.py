@@ -68,7 +68,8 @@ def main() -> int:
     load0 = os.getloadavg()[0]
 
     s = scenario.load(BASE, overrides)
-    bare_us = bare_step_cost_us(plant_xml(s))
+    # The baseline is noisy too: the best of five is the conservative choice (largest ratios).
+    bare_us = min(bare_step_cost_us(plant_xml(s), n_steps=50_000) for _ in range(5))
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         run(s, tmp / "warm", record=False)  # imports and caches out of the timing
@@ -76,7 +77,7 @@ def main() -> int:
         single_us = res.wall_time_s / res.n_steps * 1e6
         print(f"machine: {cores} cores; {len(GRID[0][1]) * len(GRID[1][1])}-run sweep, T = {args.duration:g} s "
               f"per run, physics_dt = control_dt = {s.control_dt:g} s")
-        print(f"bare mj_step:   {bare_us:.2f} us/step ({1e6 / bare_us:,.0f} steps/s)")
+        print(f"bare mj_step:   {bare_us:.2f} us/step ({1e6 / bare_us:,.0f} steps/s; best of 5)")
         print(f"single run:     {single_us:.2f} us/step ({1e6 / single_us:,.0f} steps/s) = {single_us / bare_us:.2f}x "
               "bare (closed loop only, this process)")
         bench_sweep(tmp, "sweep, no recording", overrides, parallel, False, bare_us, single_us)
