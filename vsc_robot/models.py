@@ -101,9 +101,3 @@ def compose(model: str = "two_link", payload: float = 0.0, *, inertia: str = "ex
             motor.ctrllimited = "true"
             motor.ctrlrange = [-float(lim), float(lim)]
     return root.to_xml_string()
-
-
-def joint_names(xml: str) -> list[str]:
-    """Hinge joint names in tree order."""
-    root = mjcf.from_xml_string(xml)
-    return [j.name for j in root.find_all("joint")]

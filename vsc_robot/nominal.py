@@ -52,10 +52,6 @@ class NominalModel:
         """H0^-1 (tau - C0 qd - g0), shape (n,), rad/s^2 (one ABA pass)."""
         return pin.aba(self.model, self.data, q, qd, tau)
 
-    def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        """H0 qdd + C0 qd + g0, shape (n,), N m (one RNEA pass)."""
-        return pin.rnea(self.model, self.data, q, qd, qdd)
-
     def drift(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """F0 = H0^-1 (-C0 qd - g0), shape (n,), rad/s^2."""
         return pin.aba(self.model, self.data, q, qd, self._zero)

@@ -92,12 +92,6 @@ class Plant:
         """Names of all bodies but the world, in tree order."""
         return [mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(1, self.model.nbody)]
 
-    def joint_ranges(self) -> np.ndarray:
-        """Joint limits from the model, shape (n, 2), rad (inf where unlimited)."""
-        r = np.array(self.model.jnt_range, dtype=float)
-        r[~self.model.jnt_limited.astype(bool)] = (-np.inf, np.inf)
-        return r
-
 
 def _fullm_takes_data() -> bool:
     # mujoco >= 4: mj_fullM(model, data, dst); mujoco 3: mj_fullM(model, dst, M).
