@@ -30,14 +30,14 @@ drift is d = -theta_d'' + F0(p) + G0(p) tau = -theta_d'' + F01 + w. The
 arithmetic around the Pinocchio call runs in two small numba kernels
 (``_pre``, ``_post``) over one preallocated workspace: per-step Python
 overhead is what limits a closed loop at 10 kHz. Set ``NUMBA_DISABLE_JIT=1``
-to run them as plain Python.
+to run them as plain Python. The desired path is evaluated inside ``_pre``
+from the cosine path's parameters (the only path family the schema offers).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -82,7 +82,6 @@ class Ch4Design:
     projection_cz: float = 0.5
     region_norm: str = "componentwise"
     projection: str = "radial"
-
 
 
 # One workspace of shape (_NROWS_FIXED + n, n) holds state, signals, parameters and scratch, so each
