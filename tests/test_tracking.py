@@ -88,3 +88,19 @@ def test_control_period_up_to_a_fifth_of_eps_still_tracks():
     assert max(coarse["tracking_error_max"]) < 0.02
     assert np.all(np.array(coarse["tracking_error_max"]) < 1.5 * np.array(fine["tracking_error_max"]))
     assert max(coarse["peak_velocity"]) < 1.1 * max(fine["peak_velocity"])
+
+
+def test_measurement_noise_gives_an_optimal_eps(tmp_path):
+    # Beyond the thesis: the observer amplifies encoder noise like 1/eps, so below some eps the
+    # ultimate error grows again (the thesis' future-work remark). Without noise it keeps shrinking.
+    from vsc_robot.sweep import sweep
+
+    res = sweep("eps_noise_sweep", out_root=tmp_path, record=False, progress=False)
+    rows = sorted(res.rows, key=lambda r: -float(r["controller.eps"]))
+    assert all(r["status"] == "ok" for r in rows)
+    err1 = np.array([float(r["tracking_error_max_1"]) for r in rows])
+    best = int(np.argmin(err1))
+    assert 0 < best < len(rows) - 1, err1  # an interior optimum
+    assert err1[-1] > 1.3 * err1[best]
+    quiet = run(**{"controller.eps": float(rows[-1]["controller.eps"])})
+    assert quiet["tracking_error_max"][0] < 0.5 * err1[-1]  # the noise, not small eps itself, costs
