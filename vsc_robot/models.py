@@ -31,6 +31,9 @@ def model_path(model: str) -> Path:
     cand = MJCF_DIR / f"{model}.xml"
     if cand.exists():
         return cand
+    if not MJCF_DIR.is_dir():
+        raise ScenarioError(f"plant.model: the model folder {MJCF_DIR} is missing; vsc-robot runs from a checkout "
+                            "(pip install -e .)")
     known = sorted(f.stem for f in MJCF_DIR.glob("*.xml"))
     raise ScenarioError(f"plant.model: unknown model {model!r} (available: {', '.join(known)})")
 

@@ -479,7 +479,11 @@ def resolve_path(path: str | Path) -> Path:
     for cand in (SCENARIO_DIR / p, SCENARIO_DIR / f"{p}.toml"):
         if cand.exists():
             return cand
-    raise ScenarioError(f"scenario: file not found: {path} (nor in {SCENARIO_DIR})")
+    if not SCENARIO_DIR.is_dir():
+        raise ScenarioError(f"scenario: file not found: {path}, and the scenario folder {SCENARIO_DIR} is missing; "
+                            "vsc-robot runs from a checkout (pip install -e .)")
+    known = ", ".join(sorted(f.stem for f in SCENARIO_DIR.glob("*.toml")))
+    raise ScenarioError(f"scenario: file not found: {path} (nor in {SCENARIO_DIR}: {known})")
 
 
 def load_raw(path: str | Path) -> dict[str, Any]:
