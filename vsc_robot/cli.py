@@ -187,19 +187,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="figure directory (default: PATH/figures)")
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser("ch2", help="thesis Ch. 2: globally bounded design vs Cases 1, 2 (peaking), 1-DOF hinge")
-    p.add_argument("scenario", nargs="?", default=None, help="default: oh1994_ch2_peaking")
-    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a scenario field")
-    p.add_argument("--out", default=Path("runs"), type=Path, help="output root (default: runs/)")
-    p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
-    p.set_defaults(func=cmd_ch2)
-
-    p = sub.add_parser("ch3", help="thesis Ch. 3: output tracking with zero dynamics (series-elastic link)")
-    p.add_argument("scenario", nargs="?", default=None, help="default: ch3_sea_tracking")
-    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a scenario field")
-    p.add_argument("--out", default=Path("runs"), type=Path, help="output root (default: runs/)")
-    p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
-    p.set_defaults(func=cmd_ch3)
+    for name, helptext, default, func in (
+            ("ch2", "thesis Ch. 2: globally bounded design vs Cases 1, 2 (peaking), 1-DOF hinge",
+             "oh1994_ch2_peaking", cmd_ch2),
+            ("ch3", "thesis Ch. 3: output tracking with zero dynamics (series-elastic link)", "ch3_sea_tracking",
+             cmd_ch3)):
+        p = sub.add_parser(name, help=helptext)
+        p.add_argument("scenario", nargs="?", default=None, help=f"default: {default}")
+        p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a scenario field")
+        p.add_argument("--out", default=Path("runs"), type=Path, help="output root (default: runs/)")
+        p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
+        p.set_defaults(func=func)
 
     p = sub.add_parser("compare-ch2", help="Ch. 2's switching gain vs Ch. 4's on the same arm scenario")
     _add_scenario_args(p)

@@ -351,6 +351,15 @@ def _frame_of(points: np.ndarray) -> tuple[np.ndarray, float]:
     return (lo + hi) / 2, float(max(np.max(hi - lo), 0.05))
 
 
+def _open_stream(path: str | Path, name: str) -> rr.RecordingStream:
+    """One RecordingStream per file, saving to ``path`` (parent directories created)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=name)
+    rec.save(path)
+    return rec
+
+
 def write_run_recording(path: str | Path, traj: Trajectory, *, name: str,
                         body_positions: Mapping[str, np.ndarray] | np.ndarray | None = None,
                         design: Ch4Design | None = None, ee_path: tuple[np.ndarray, np.ndarray] | None = None,
@@ -372,10 +381,7 @@ def write_run_recording(path: str | Path, traj: Trajectory, *, name: str,
             given (then of length len(body_index) instead of T); None: every sample.
         max_frames_3d: Most arm/tool/phase-marker frames to log (only the 3D part is decimated).
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=name)
-    rec.save(path)
+    rec = _open_stream(path, name)
     try:
         rec.send_recording_name(name)
         _send_scalars(rec, "", traj)
@@ -432,10 +438,7 @@ def write_sweep_recording(path: str | Path, runs: Sequence[tuple[str, Trajectory
         raise ValueError(f"write_sweep_recording: run labels must be unique, got {labels}")
     if not runs:
         raise ValueError("write_sweep_recording: no runs")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=name)
-    rec.save(path)
+    rec = _open_stream(path, name)
     try:
         rec.send_recording_name(name)
         table = ["| run | " + " | ".join(sorted({k for _, _, info in runs if info for k in info})) + " |"]
