@@ -99,10 +99,11 @@ def _complete(runs_dir: Path) -> list[Path]:
 def test_interrupted_sweep_resumes_without_redoing_complete_runs(tmp_path):
     out = tmp_path / "out"
     runs_dir = out / "res" / "runs"
-    # The real command line, killed once two of its four runs are complete.
+    # The real command line, killed once two of its four runs (its first lockstep batch) are complete.
     proc = subprocess.Popen([sys.executable, "-m", "vsc_robot.cli", "sweep", str(BASE),
                              "--grid", "plant.payload=0:1.2:4", "--duration", "0.5", "--window", "0.1,0.5",
-                             "--out", str(out), "--name", "res", "--parallel", "1", "--no-recording", "--quiet"],
+                             "--out", str(out), "--name", "res", "--parallel", "1", "--batch", "2",
+                             "--no-recording", "--quiet"],
                             stdout=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 120

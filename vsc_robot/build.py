@@ -7,10 +7,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from vsc_robot import models
-from vsc_robot.controller import Ch4Design, SlidingModeController
+from vsc_robot.controller import Ch4Design, SlidingModeBatch, SlidingModeController
 from vsc_robot.nominal import NominalModel
 from vsc_robot.paths import CosinePath
-from vsc_robot.plant import Plant
+from vsc_robot.plant import BatchPlant, Plant
 from vsc_robot.scenario import Scenario, validate_dims
 
 
@@ -46,7 +46,14 @@ def plant_xml(s: Scenario, payload: float | None = None) -> str:
     p = s.plant
     return models.compose(p.model, p.payload if payload is None else payload, inertia=p.inertia,
                           gravity=p.gravity, physics_dt=p.physics_dt, joint_damping=p.joint_damping,
-                          torque_limit=p.torque_limit)
+                          torque_limit=tuple(p.torque_limit))
+
+
+def _plant_root(s: Scenario, payload: float | None = None):
+    p = s.plant
+    return models.compose_root(p.model, p.payload if payload is None else payload, inertia=p.inertia,
+                               gravity=p.gravity, physics_dt=p.physics_dt, joint_damping=p.joint_damping,
+                               torque_limit=tuple(p.torque_limit))
 
 
 def nominal_model(s: Scenario, payload: float | None = None) -> NominalModel:
@@ -101,20 +108,67 @@ def build(s: Scenario) -> Setup:
     return Setup(s, plant, nominal, path, design, controller, q0, qd0, e_hat0)
 
 
-def measurement(s: Scenario, n: int, n_steps: int):
-    """The sensor model ``(k, q_true) -> q_meas``, or None for perfect measurement.
+def sensor_noise(s: Scenario, n: int, n_steps: int) -> np.ndarray | None:
+    """The additive encoder noise of every step, shape (n_steps, n), rad; None for a perfect sensor.
 
-    Noise is drawn once, up front, from the scenario's seed: same seed, same run.
+    Drawn once, up front, from the scenario's seed: same seed, same run.
     """
     se = s.sensor
     if se.noise_std == 0 and se.quantization == 0:
         return None
     rng = np.random.default_rng(s.seed)
-    noise = rng.normal(0.0, se.noise_std, size=(n_steps, n)) if se.noise_std else np.zeros((n_steps, n))
-    qz = se.quantization
+    return rng.normal(0.0, se.noise_std, size=(n_steps, n)) if se.noise_std else np.zeros((n_steps, n))
+
+
+def measurement(s: Scenario, n: int, n_steps: int):
+    """The sensor model ``(k, q_true) -> q_meas`` (:func:`sensor_noise`, then quantization), or None."""
+    noise = sensor_noise(s, n, n_steps)
+    if noise is None:
+        return None
+    qz = s.sensor.quantization
 
     def measure(k: int, q: np.ndarray) -> np.ndarray:
         y = q + noise[k]
         return np.round(y / qz) * qz if qz else y
 
     return measure
+
+
+def batch_key(s: Scenario) -> tuple:
+    """Scenarios with equal keys can run in one lockstep batch (see :func:`build_batch`).
+
+    A batch shares one MuJoCo model (so its timestep and gravity), one control period and one
+    horizon; payloads, damping, torque limits, designs, eps, laws, sensors, initial states and
+    divergence guards are per run.
+    """
+    p = s.plant
+    return (str(models.model_path(p.model)), p.physics_dt, p.gravity, s.control_dt, s.sim.duration)
+
+
+@dataclass(frozen=True)
+class BatchSetup:
+    """R runs built for lockstep simulation (:func:`vsc_robot.simulate.simulate_batch`).
+
+    Attributes:
+        setups: Each run's own Setup (its plant serves offline queries such as recordings).
+        plant: The R true plants in one MuJoCo model.
+        controller: The R controllers stepped together.
+    """
+
+    setups: tuple[Setup, ...]
+    plant: BatchPlant
+    controller: SlidingModeBatch
+
+
+def build_batch(setups: list[Setup]) -> BatchSetup:
+    """Builds the shared plant and the lockstep controller of runs with one :func:`batch_key`.
+
+    Raises:
+        ValueError: the runs cannot share a batch (different keys or joint counts).
+    """
+    keys = {batch_key(st.scenario) for st in setups}
+    if len(keys) != 1:
+        raise ValueError(f"build_batch: the runs differ in {len(keys)} batch keys (model, time steps, horizon)")
+    plant = BatchPlant(models.compose_batch([_plant_root(st.scenario) for st in setups]), len(setups))
+    controller = SlidingModeBatch([st.controller for st in setups], [st.nominal for st in setups])
+    return BatchSetup(tuple(setups), plant, controller)

@@ -300,12 +300,15 @@ class SlidingModeController:
         Args:
             e_hat0: [e1_hat_1, e2_hat_1, e1_hat_2, ...], shape (2n,), rad and rad/s.
         """
+        self._reset_workspace(self._ws, e_hat0)
+
+    def _reset_workspace(self, ws: np.ndarray, e_hat0: np.ndarray) -> None:
         e_hat0 = np.asarray(e_hat0, float).reshape(self.n_joints, 2)
-        self._ws[:] = 0.0
-        self._ws[_PAR0:_PAR0 + _NPAR] = self._par
-        self._ws[_SC0:_SC0 + 7, 0] = self._sc
-        self._ws[_E1H] = e_hat0[:, 0]
-        self._ws[_E2H] = e_hat0[:, 1]
+        ws[:] = 0.0
+        ws[_PAR0:_PAR0 + _NPAR] = self._par
+        ws[_SC0:_SC0 + 7, 0] = self._sc
+        ws[_E1H] = e_hat0[:, 0]
+        ws[_E2H] = e_hat0[:, 1]
 
     def __call__(self, t: float, q_meas: np.ndarray) -> np.ndarray:
         """One control step.
@@ -322,3 +325,86 @@ class SlidingModeController:
         self._all_terms(self._q_p, self._v_p)
         _post(ws, self._rho_quad, self._h0, self._nle, self._g0)
         return self._tau_row.copy()
+
+
+@numba.njit(cache=True, nogil=True)
+def _pre_batch(t, q_meas, ws, k_obs, q_p, v_p, active):
+    """_pre for every active run; gathers the evaluation points into the stacked q_p, v_p (R n,)."""
+    n = q_meas.shape[1]
+    for r in range(q_meas.shape[0]):
+        if active[r]:
+            _pre(t, q_meas[r], ws[r], k_obs[r])
+            for i in range(n):
+                q_p[r * n + i] = ws[r, _QP, i]
+                v_p[r * n + i] = ws[r, _VP, i]
+
+
+@numba.njit(cache=True, nogil=True)
+def _post_batch(ws, rho_quad, h0, nle, g0, active):
+    """_post for every active run, on the diagonal blocks of the forest's H0, C0 v + g0, g0."""
+    n = ws.shape[2]
+    for r in range(ws.shape[0]):
+        if active[r]:
+            a, b = r * n, (r + 1) * n
+            _post(ws[r], rho_quad[r], h0[a:b, a:b], nle[a:b], g0[a:b])
+
+
+class SlidingModeBatch:
+    """R sliding-mode controllers stepped in lockstep (a sweep's runs that share n and control_dt).
+
+    Each run keeps its own law, design, observer and path (those of its SlidingModeController);
+    per step the batch makes one Pinocchio pass over a forest of the R nominal models
+    (:func:`vsc_robot.nominal.forest_all_terms_views`) and two kernel calls for all runs. The
+    arithmetic per run is the single controller's, so each run's torques are bit for bit those
+    it would get alone (tested).
+
+    Args:
+        controllers: The runs' controllers (same n and control_dt).
+        nominals: Their nominal models, in the same order.
+    """
+
+    def __init__(self, controllers: list[SlidingModeController], nominals: list[NominalModel]):
+        from vsc_robot.nominal import forest_all_terms_views
+
+        if not controllers or len(controllers) != len(nominals):
+            raise ValueError("SlidingModeBatch: one nominal model per controller, at least one")
+        n = controllers[0].n_joints
+        dts = {c.control_dt for c in controllers}
+        if any(c.n_joints != n for c in controllers) or len(dts) > 1:
+            raise ValueError("SlidingModeBatch: the controllers differ in joint count or control_dt")
+        self.controllers = list(controllers)
+        self.n_runs = len(controllers)
+        self.n_joints = n
+        self.control_dt = controllers[0].control_dt
+        self._all_terms, self._h0, self._nle, self._g0 = forest_all_terms_views(nominals)
+        self._k_obs = np.stack([c._k_obs for c in controllers])
+        self._rho_quad = np.stack([c._rho_quad for c in controllers])
+        self._ws = np.zeros((self.n_runs, _NROWS_FIXED + n, n))
+        self._pv = np.zeros((2, self.n_runs * n))  # stacked evaluation points (q_p; v_p)
+        self.active = np.ones(self.n_runs, dtype=np.bool_)
+        self.signals = self._ws[:, _SIG0:_SIG0 + len(SIGNALS)]  # (R, len(SIGNALS), n) view
+        self.reset(np.zeros((self.n_runs, 2 * n)))
+
+    def reset(self, e_hat0: np.ndarray) -> None:
+        """Sets every run's initial estimate (shape (R, 2n), as SlidingModeController.reset) and activates all."""
+        for r, c in enumerate(self.controllers):
+            c._reset_workspace(self._ws[r], e_hat0[r])
+        self._pv[:] = 0.0
+        self.active[:] = True
+
+    def step(self, t: float, q_meas: np.ndarray) -> None:
+        """One control step of every active run; the torques land in ``signals[:, 7]``.
+
+        Args:
+            t: Time, s.
+            q_meas: Measured positions, shape (R, n), rad.
+        """
+        ws, pv, active = self._ws, self._pv, self.active
+        _pre_batch(t, q_meas, ws, self._k_obs, pv[0], pv[1], active)
+        self._all_terms(pv[0], pv[1])
+        _post_batch(ws, self._rho_quad, self._h0, self._nle, self._g0, active)
+
+    def __call__(self, t: float, q_meas: np.ndarray) -> np.ndarray:
+        """:meth:`step`, returning the torques, shape (R, n), N m (a fresh array; 0 for inactive runs)."""
+        self.step(t, q_meas)
+        return np.where(self.active[:, None], self.signals[:, 7], 0.0)

@@ -11,6 +11,7 @@ degree of freedom, one ``motor`` per joint, and a jointless body named
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
@@ -62,9 +63,22 @@ def thesis_link2_inertia(m2: float, lc2_link: float, l2: float, payload: float) 
     return value
 
 
+@functools.lru_cache(maxsize=64)  # a sweep builds the same nominal (and plant) model for many runs
 def compose(model: str = "two_link", payload: float = 0.0, *, inertia: str = "exact", gravity: float = 9.81,
             physics_dt: float = 1e-4, joint_damping: float = 0.0, torque_limit: tuple[float, ...] = ()) -> str:
-    """Returns the MJCF text of ``model`` carrying ``payload``.
+    """Returns the MJCF text of ``model`` carrying ``payload`` (see :func:`compose_root` for the arguments).
+
+    Returns:
+        Full-precision MJCF XML (dm_control writes 17 significant digits).
+    """
+    return compose_root(model, payload, inertia=inertia, gravity=gravity, physics_dt=physics_dt,
+                        joint_damping=joint_damping, torque_limit=torque_limit).to_xml_string()
+
+
+def compose_root(model: str = "two_link", payload: float = 0.0, *, inertia: str = "exact", gravity: float = 9.81,
+                 physics_dt: float = 1e-4, joint_damping: float = 0.0,
+                 torque_limit: tuple[float, ...] = ()) -> mjcf.RootElement:
+    """The ``mjcf`` model of ``model`` carrying ``payload``.
 
     Args:
         model: Model name in ``assets/mjcf`` or a path.
@@ -76,7 +90,7 @@ def compose(model: str = "two_link", payload: float = 0.0, *, inertia: str = "ex
         torque_limit: Per-motor clamp |tau_i| <= L_i, N m (MuJoCo ctrlrange); empty = none.
 
     Returns:
-        Full-precision MJCF XML (dm_control writes 17 significant digits).
+        The dm_control ``mjcf`` root element.
     """
     root = mjcf.from_path(str(model_path(model)))
     body = root.find("body", "payload")
@@ -103,4 +117,35 @@ def compose(model: str = "two_link", payload: float = 0.0, *, inertia: str = "ex
         for motor, lim in zip(motors, torque_limit):
             motor.ctrllimited = "true"
             motor.ctrlrange = [-float(lim), float(lim)]
-    return root.to_xml_string()
+    return root
+
+
+def compose_batch(roots: list[mjcf.RootElement]) -> str:
+    """One MJCF holding the arms of ``roots`` side by side: R independent kinematic trees.
+
+    Run r's elements are prefixed ``r<r>/`` (dm_control's attachment scoping), so its joints and
+    motors are the r-th block of n in qpos, qvel and ctrl. Nothing couples the trees (no contacts:
+    every geom of the arms has contype = conaffinity = 0), so one ``mj_step`` of this model steps
+    every run exactly as its own model would (tested bit for bit).
+
+    Args:
+        roots: Models from :func:`compose_root`, all with the same timestep, gravity and integrator.
+
+    Returns:
+        The MJCF text.
+    """
+    if not roots:
+        raise ValueError("compose_batch: no models")
+    first = roots[0].option
+    world = mjcf.RootElement(model="batch")
+    for attr in ("timestep", "gravity", "integrator"):
+        values = {repr(getattr(r.option, attr)) for r in roots}
+        if len(values) > 1:
+            raise ValueError(f"compose_batch: the models differ in option.{attr} ({sorted(values)})")
+        setattr(world.option, attr, getattr(first, attr))
+    world.compiler.angle = roots[0].compiler.angle
+    world.compiler.autolimits = roots[0].compiler.autolimits
+    for i, root in enumerate(roots):
+        root.model = f"r{i}"
+        world.attach(root)
+    return world.to_xml_string()

@@ -73,6 +73,27 @@ class NominalModel:
         update(np.zeros(self.n_joints), np.zeros(self.n_joints))  # allocates the outputs once
         return update, data.M, data.nle, data.g
 
+    def append_to(self, forest: "pin.Model") -> "pin.Model":
+        """``forest`` with this arm appended as one more tree under its universe (see :func:`forest_all_terms_views`).
+
+        appendModel recombines the bodies' inertias of every tree (not bit-identical for a massless
+        payload): call :meth:`copy_tree_into` on the finished forest for each tree.
+        """
+        n0 = forest.njoints
+        model = pin.Model(self.model)
+        for j in range(1, model.njoints):  # unique names: appendModel refuses duplicates
+            model.names[j] = f"t{n0}_{model.names[j]}"
+        for f in model.frames:
+            if f.name != "universe":
+                f.name = f"t{n0}_{f.name}"
+        return pin.appendModel(forest, model, 0, pin.SE3.Identity())
+
+    def copy_tree_into(self, forest: "pin.Model", first_joint: int) -> None:
+        """Sets the joints' inertias and placements of the tree starting at ``first_joint`` to this arm's."""
+        for j in range(1, self.model.njoints):
+            forest.inertias[first_joint + j - 1] = self.model.inertias[j]
+            forest.jointPlacements[first_joint + j - 1] = self.model.jointPlacements[j]
+
     def joint_limits(self) -> np.ndarray:
         """Joint ranges recorded in the model, shape (n, 2), rad (+-inf where none).
 
@@ -85,3 +106,38 @@ class NominalModel:
         out[big[:, 0], 0] = -np.inf
         out[big[:, 1], 1] = np.inf
         return out
+
+
+def forest_all_terms_views(nominals: list[NominalModel]):
+    """The hot-loop form of R nominal models at once: one Pinocchio pass over a forest of R trees.
+
+    Pinocchio has no batched API, but a model whose universe carries R independent arms is one:
+    its joint-space quantities are block-diagonal, block r being arm r's (bit for bit, tested).
+    One ``computeAllTerms`` call then costs the Python dispatch once instead of R times.
+
+    Args:
+        nominals: R nominal models with the same number of joints n, all under the same gravity.
+
+    Returns:
+        ``(update, h0, nle, g0)``: ``update(q, qd)`` with q, qd of shape (R n,) (run r's block is
+        [r n, (r + 1) n)) refreshes h0 shape (R n, R n) (upper triangle of each diagonal block
+        valid), nle and g0 shape (R n,).
+    """
+    forest = pin.Model()
+    firsts = []
+    for nom in nominals:
+        firsts.append(forest.njoints)
+        forest = nom.append_to(forest)
+    for nom, first in zip(nominals, firsts):
+        nom.copy_tree_into(forest, first)
+    forest.gravity = nominals[0].model.gravity
+    if any(not np.array_equal(n.model.gravity.linear, forest.gravity.linear) for n in nominals):
+        raise ValueError("forest_all_terms_views: the nominal models differ in gravity")
+    data = forest.createData()
+    compute = pin.computeAllTerms
+
+    def update(q, qd):
+        compute(forest, data, q, qd)
+
+    update(np.zeros(forest.nq), np.zeros(forest.nv))
+    return update, data.M, data.nle, data.g

@@ -79,18 +79,72 @@ class Plant:
         Returns:
             Positions, shape (T, len(bodies), 3), m.
         """
-        d = mujoco.MjData(self.model)
-        ids = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, b) for b in bodies]
+        m, d = self.model, mujoco.MjData(self.model)
+        ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in bodies], dtype=np.intp)
+        q_traj = np.ascontiguousarray(q_traj, dtype=float)
         out = np.empty((len(q_traj), len(ids), 3))
-        for k, q in enumerate(q_traj):
-            d.qpos[:] = q
-            mujoco.mj_kinematics(self.model, d)
-            out[k] = d.xpos[ids]
+        qpos, xpos, kinematics, take = d.qpos, d.xpos, mujoco.mj_kinematics, np.take
+        for k in range(len(q_traj)):  # buffers bound once: the loop is call overhead
+            qpos[:] = q_traj[k]
+            kinematics(m, d)
+            take(xpos, ids, axis=0, out=out[k])
         return out
 
     def body_names(self) -> list[str]:
         """Names of all bodies but the world, in tree order."""
         return [mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(1, self.model.nbody)]
+
+
+class BatchPlant:
+    """R plants in one MuJoCo model (from :func:`vsc_robot.models.compose_batch`), stepped together.
+
+    Run r owns block r of n joints in qpos, qvel and ctrl; ``qpos``/``qvel``/``ctrl`` are (R, n)
+    views into MuJoCo's buffers. One ``mj_step`` advances every run as its own model would (the
+    trees are independent; tested bit for bit), for one Python call instead of R.
+
+    Args:
+        xml: MJCF text of the batch.
+        n_runs: R.
+
+    Raises:
+        ValueError: the model is not R equal-sized, contact-free arms.
+    """
+
+    def __init__(self, xml: str, n_runs: int):
+        self.model = mujoco.MjModel.from_xml_string(xml)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        if m.nu != m.nv or m.nq != m.nv or m.nv % n_runs:
+            raise ValueError(f"batch plant: expected {n_runs} arms with one hinge and one motor per joint, got "
+                             f"nq={m.nq}, nv={m.nv}, nu={m.nu}")
+        contacts_on = not (m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        if contacts_on and np.any((m.geom_contype | m.geom_conaffinity) != 0):
+            raise ValueError("batch plant: the arms have colliding geoms; runs in one model would touch")
+        self.n_runs = n_runs
+        self.n_joints = m.nv // n_runs
+        self.dt = float(m.opt.timestep)
+        self.qpos = self.data.qpos.reshape(n_runs, self.n_joints)
+        self.qvel = self.data.qvel.reshape(n_runs, self.n_joints)
+        self.ctrl = self.data.ctrl.reshape(n_runs, self.n_joints)
+        if not (np.shares_memory(self.qpos, self.data.qpos) and np.shares_memory(self.ctrl, self.data.ctrl)):
+            raise RuntimeError("batch plant: MuJoCo's buffers cannot be viewed as (R, n)")
+
+    def reset(self, q0: np.ndarray, qd0: np.ndarray) -> None:
+        """Sets every run's state, shape (R, n) each (rad, rad/s), and time 0."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.qpos[:] = q0
+        self.qvel[:] = qd0
+        mujoco.mj_forward(self.model, self.data)
+
+    def advance(self, n_substeps: int = 1) -> None:
+        """``n_substeps`` physics steps with the controls already in ``ctrl``."""
+        mujoco.mj_step(self.model, self.data, n_substeps)
+
+    def simulator_warnings(self) -> str:
+        """MuJoCo's instability warnings raised so far ("" if none); any means the batch was reset."""
+        bad = [w for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                           mujoco.mjtWarning.mjWARN_BADQACC) if self.data.warning[int(w)].number]
+        return ", ".join(w.name for w in bad)
 
 
 def _fullm_takes_data() -> bool:

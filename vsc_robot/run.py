@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from vsc_robot import metrics as metrics_mod
-from vsc_robot.build import Setup, build, measurement
+from vsc_robot.build import BatchSetup, Setup, build, build_batch, measurement, sensor_noise
 from vsc_robot.errors import SimulationDiverged
 from vsc_robot.scenario import Scenario
-from vsc_robot.simulate import simulate
+from vsc_robot.simulate import n_control_steps, simulate, simulate_batch
 from vsc_robot.trajectory import Trajectory
 
 
@@ -67,7 +67,7 @@ def simulate_setup(setup: Setup) -> Trajectory:
     """Resets the controller and runs the closed loop of a built scenario."""
     s = setup.scenario
     setup.controller.reset(setup.e_hat0)
-    n_steps = int(np.floor(s.sim.duration / s.control_dt + 1e-9)) + 1
+    n_steps = n_control_steps(s.sim.duration, s.control_dt)
     return simulate(setup.plant, setup.controller, q0=setup.q0, qd0=setup.qd0, duration=s.sim.duration,
                     control_dt=s.control_dt, measure=measurement(s, setup.plant.n_joints, n_steps),
                     max_abs_velocity=s.sim.max_abs_velocity)
@@ -107,6 +107,96 @@ def run(s: Scenario, out_root: str | Path, *, name: str | None = None, record: b
     """
     name = name or s.name
     setup = build(s)  # invalid input raises here, before anything is written
+    t0 = time.perf_counter()
+    try:
+        outcome: Trajectory | SimulationDiverged = simulate_setup(setup)
+    except SimulationDiverged as exc:
+        outcome = exc
+    return write_run(setup, outcome, out_root, name, record, time.perf_counter() - t0)
+
+
+def run_batch(scenarios: list[Scenario], out_root: str | Path, names: list[str], *,
+              record: bool = True) -> list[RunResult]:
+    """Runs scenarios in lockstep (one MuJoCo model, one Pinocchio pass per step for all) and writes
+    each run's outputs exactly as :func:`run` does.
+
+    Each run's trajectory is bit for bit the one :func:`run` computes (tested), so this is only a
+    faster way to run a sweep's runs that share a :func:`vsc_robot.build.batch_key`. A run whose
+    scenario fails to build is returned as failed (nothing written); a run that diverges stops alone.
+    If the runs cannot share a batch, or the simulator reports a reset, each run is run alone.
+
+    Args:
+        scenarios: The runs' scenarios.
+        out_root: Parent directory of the run directories.
+        names: Run directory names, one per scenario.
+        record: Write ``recording.rrd`` files.
+
+    Returns:
+        One result per scenario, in order.
+    """
+    results: list[RunResult | None] = [None] * len(scenarios)
+    built: list[tuple[int, Setup]] = []
+    for i, s in enumerate(scenarios):
+        try:
+            built.append((i, build(s)))
+        except Exception as exc:  # noqa: BLE001 - reported per run, like a sweep's single runs
+            results[i] = RunResult(names[i], "failed", f"{type(exc).__name__}: {exc}")
+    outcomes = None
+    if len(built) > 1:
+        t0 = time.perf_counter()
+        try:
+            outcomes = simulate_batch_setups(build_batch([st for _, st in built]))
+        except (ValueError, SimulationDiverged):
+            outcomes = None  # not batchable, or MuJoCo reset the shared data: run each alone below
+        share = (time.perf_counter() - t0) / len(built)
+    if outcomes is None:
+        for i, st in built:
+            t0 = time.perf_counter()
+            try:
+                outcome: Trajectory | SimulationDiverged = simulate_setup(st)
+            except SimulationDiverged as exc:
+                outcome = exc
+            results[i] = write_run(st, outcome, out_root, names[i], record, time.perf_counter() - t0)
+    else:
+        for (i, st), outcome in zip(built, outcomes):
+            results[i] = write_run(st, outcome, out_root, names[i], record, share)
+    return results  # type: ignore[return-value]
+
+
+def simulate_batch_setups(batch: BatchSetup) -> list[Trajectory | SimulationDiverged]:
+    """Resets the controllers and runs the lockstep loop of built runs (see simulate_batch)."""
+    setups = batch.setups
+    s = setups[0].scenario
+    n_steps = n_control_steps(s.sim.duration, s.control_dt)
+    n = batch.plant.n_joints
+    batch.controller.reset(np.stack([st.e_hat0 for st in setups]))
+    noises = [sensor_noise(st.scenario, n, n_steps) for st in setups]
+    noise = None
+    if any(x is not None for x in noises):
+        noise = np.stack([np.zeros((n_steps, n)) if x is None else x for x in noises])
+    return simulate_batch(batch.plant, batch.controller, q0=np.stack([st.q0 for st in setups]),
+                          qd0=np.stack([st.qd0 for st in setups]), duration=s.sim.duration, control_dt=s.control_dt,
+                          noise=noise, quantization=np.array([st.scenario.sensor.quantization for st in setups]),
+                          max_abs_velocity=np.array([st.scenario.sim.max_abs_velocity for st in setups]))
+
+
+def write_run(setup: Setup, outcome: Trajectory | SimulationDiverged, out_root: str | Path, name: str,
+              record: bool, wall_time_s: float) -> RunResult:
+    """Writes a simulated run's directory atomically: scenario.json, then metrics.json, trajectory.npz and
+    recording.rrd, or failed.json for a diverged run.
+
+    Args:
+        setup: The run's built scenario.
+        outcome: Its trajectory, or the divergence that stopped it.
+        out_root: Parent directory; the run goes to ``out_root/<name>``.
+        name: Directory name.
+        record: Write ``recording.rrd``.
+        wall_time_s: Seconds the simulation took (reported, not written).
+
+    Returns:
+        The run's result.
+    """
+    s = setup.scenario
     out_root = Path(out_root)
     out_root.mkdir(parents=True, exist_ok=True)
     final = out_root / name
@@ -115,16 +205,12 @@ def run(s: Scenario, out_root: str | Path, *, name: str | None = None, record: b
     tmp.mkdir()
     try:
         (tmp / "scenario.json").write_text(json.dumps(s.to_dict(), indent=2))
-        t0 = time.perf_counter()
-        try:
-            traj = simulate_setup(setup)
-        except SimulationDiverged as exc:
-            wall = time.perf_counter() - t0
-            (tmp / "failed.json").write_text(json.dumps({"name": name, "status": "failed", "reason": str(exc)},
+        if isinstance(outcome, SimulationDiverged):
+            (tmp / "failed.json").write_text(json.dumps({"name": name, "status": "failed", "reason": str(outcome)},
                                                         indent=2))
             _replace(tmp, final)
-            return RunResult(name, "failed", str(exc), {}, final, wall, 0)
-        wall = time.perf_counter() - t0
+            return RunResult(name, "failed", str(outcome), {}, final, wall_time_s, 0)
+        traj = outcome
         m = metrics_mod.compute(traj, s)
         traj.save(tmp / "trajectory.npz")
         if record:
@@ -133,7 +219,7 @@ def run(s: Scenario, out_root: str | Path, *, name: str | None = None, record: b
         _replace(tmp, final)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)  # only left over if something above raised
-    return RunResult(name, "ok", "", m, final, wall, len(traj.t))
+    return RunResult(name, "ok", "", m, final, wall_time_s, len(traj.t))
 
 
 def _replace(tmp: Path, final: Path) -> None:

@@ -3,13 +3,17 @@
 A sweep only combines existing pieces: each grid point is a set of dotted-name
 overrides applied to the base scenario through the same validator as ``--set``
 (:func:`vsc_robot.scenario.apply_overrides` + :func:`~vsc_robot.scenario.from_dict`),
-and each scenario runs through :func:`vsc_robot.run.run`.
+and each scenario runs through :func:`vsc_robot.run.run` -- or, several at a time, through
+:func:`vsc_robot.run.run_batch`, which steps runs that share a model, time steps and horizon in
+lockstep (one MuJoCo model and one Pinocchio pass for all of them) and gives each run the
+trajectory, bit for bit, and the output files ``run`` would give it.
 
 Declared in a scenario file::
 
     [sweep]
     grid = { "plant.payload" = [0.0, 0.6, 1.2], "controller.eps" = "0.02:0.0025:4" }
     parallel = 2        # worker processes (0 = one per core)
+    batch = 8           # at most this many runs stepped in lockstep per worker task (1 = each alone)
     name = "my_sweep"   # sweep directory name (default: the scenario's name)
     record = true       # write each run's recording.rrd
 
@@ -43,7 +47,10 @@ from typing import Any, Callable
 from vsc_robot.errors import ScenarioError
 from vsc_robot.scenario import Scenario, apply_overrides, from_dict, load_raw, parse_value
 
-SWEEP_KEYS = ("grid", "parallel", "name", "record")
+SWEEP_KEYS = ("grid", "parallel", "name", "record", "batch")
+DEFAULT_BATCH = 8
+#: Logs of one lockstep batch stay below this (they are held until the batch is written).
+BATCH_LOG_BYTES = 1 << 30
 EXECUTORS = ("local", "dask")
 #: Metric columns printed in the terminal summary (summary.csv holds them all).
 PRINT_METRICS = ("tracking_error_max", "tracking_error_rms", "peak_torque", "saturated_fraction", "reaching_time")
@@ -62,12 +69,14 @@ class SweepSpec:
         parallel: Worker processes for the local executor (0 = one per core).
         name: Sweep directory name ("" = the base scenario's name).
         record: Write each run's ``recording.rrd`` (and the overlay ``sweep.rrd``).
+        batch: At most this many runs per lockstep batch (1 = every run alone).
     """
 
     grid: tuple[tuple[str, tuple[Any, ...]], ...]
     parallel: int = 0
     name: str = ""
     record: bool = True
+    batch: int = DEFAULT_BATCH
 
 
 def linspace_values(a: float, b: float, k: int) -> list[float]:
@@ -181,7 +190,15 @@ def parse_sweep_table(table: Any) -> SweepSpec:
     record = table.get("record", True)
     if not isinstance(record, bool):
         raise ScenarioError(f"sweep.record: expected true/false, got {record!r}")
-    return SweepSpec(grid=grid, parallel=parallel, name=name, record=record)
+    batch = table.get("batch", DEFAULT_BATCH)
+    _check_batch(batch, "sweep.batch")
+    return SweepSpec(grid=grid, parallel=parallel, name=name, record=record, batch=batch)
+
+
+def _check_batch(batch: Any, where: str) -> None:
+    if isinstance(batch, bool) or not isinstance(batch, int) or not 1 <= batch <= 256:
+        raise ScenarioError(f"{where}: must be an integer in [1, 256] (runs per lockstep batch; 1 = each run "
+                            f"alone), got {batch!r}")
 
 
 def _check_name(name: str, where: str) -> None:
@@ -307,6 +324,49 @@ def execute_one(s: Scenario, runs_dir: str, name: str, record: bool) -> Outcome:
                    time.perf_counter() - t0, res.n_steps)
 
 
+def execute_batch(scenarios: list[Scenario], runs_dir: str, names: list[str], record: bool) -> list[Outcome]:
+    """Runs scenarios in lockstep in a worker (:func:`vsc_robot.run.run_batch`); errors become failed outcomes.
+
+    Top-level (picklable) so process pools and Dask workers can call it.
+    """
+    if len(scenarios) == 1:
+        return [execute_one(scenarios[0], runs_dir, names[0], record)]
+    from vsc_robot.run import run_batch
+
+    t0 = time.perf_counter()
+    try:
+        results = run_batch(scenarios, runs_dir, names, record=record)
+    except Exception:  # noqa: BLE001 - e.g. a write failed: each run alone, so each failure has its own reason
+        return [execute_one(s, runs_dir, n, record) for s, n in zip(scenarios, names)]
+    total = (time.perf_counter() - t0) / len(scenarios)
+    return [Outcome(r.name, r.status, r.reason, r.metrics, False, r.wall_time_s, total, r.n_steps) for r in results]
+
+
+def plan_batches(tasks: list[PlannedRun], workers: int, max_batch: int) -> list[list[PlannedRun]]:
+    """Groups runs into lockstep batches: runs with one batch key, split evenly so that every worker
+    gets work, at most ``max_batch`` runs (and :data:`BATCH_LOG_BYTES` of logs) per batch."""
+    from vsc_robot.build import batch_key
+    from vsc_robot.simulate import n_control_steps
+
+    groups: dict[tuple, list[PlannedRun]] = {}
+    for t in tasks:
+        try:
+            key = batch_key(t.scenario)
+        except Exception:  # noqa: BLE001 - e.g. a missing model file: let the run itself report it
+            key = ("alone", t.name)
+        groups.setdefault(key, []).append(t)
+    batches = []
+    for group in groups.values():
+        s = group[0].scenario
+        n_joints = max(1, len(s.initial.e0) // 2)
+        log_bytes = n_control_steps(s.sim.duration, s.control_dt) * 13 * n_joints * 8
+        cap = max(1, min(max_batch, BATCH_LOG_BYTES // max(1, log_bytes)))
+        n_batches = max(math.ceil(len(group) / cap), min(workers, len(group)))
+        size = math.ceil(len(group) / n_batches)
+        batches += [group[i:i + size] for i in range(0, len(group), size)]
+    return batches
+
+
 _WARM_ENV = "VSC_ROBOT_SWEEP_WARM_PRELOAD"
 
 
@@ -319,12 +379,13 @@ def warm_up() -> None:
     import tempfile
 
     from vsc_robot import scenario
-    from vsc_robot.run import run
+    from vsc_robot.run import run, run_batch
 
     try:
         s = scenario.load(scenario.DEFAULT_SCENARIO, {"sim.duration": 1e-3, "sim.window": [0.0, 1e-3]})
         with tempfile.TemporaryDirectory() as tmp:
             run(s, tmp, record=False)
+            run_batch([s, s], tmp, ["a", "b"], record=False)
     except Exception:  # noqa: BLE001 - warm-up only
         pass
 
@@ -399,17 +460,16 @@ class _Progress:
             self.bar.close()
 
 
-def _local_map(tasks: list[PlannedRun], runs_dir: Path, record: bool, workers: int,
+def _local_map(batches: list[list[PlannedRun]], runs_dir: Path, record: bool, workers: int,
                on_done: Callable[[Outcome], None]) -> None:
     if workers == 1:
-        for t in tasks:  # in-process: no pool start-up for one worker
-            on_done(execute_one(t.scenario, str(runs_dir), t.name, record))
+        for b in batches:  # in-process: no pool start-up for one worker
+            for o in execute_batch([t.scenario for t in b], str(runs_dir), [t.name for t in b], record):
+                on_done(o)
         return
     import multiprocessing as mp
 
-    # fork is unsafe once MuJoCo/rerun threads exist in the parent; forkserver forks workers from a
-    # clean server that has the imports preloaded, so each worker starts fast and is reused for many runs.
-    method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    method = _start_method()
     ctx = mp.get_context(method)
     if method == "forkserver":
         # The forkserver imports this module; with _WARM_ENV set it also runs warm_up() there once,
@@ -417,7 +477,7 @@ def _local_map(tasks: list[PlannedRun], runs_dir: Path, record: bool, workers: i
         ctx.set_forkserver_preload(["vsc_robot.sweep"])
         os.environ[_WARM_ENV] = "1"
     try:
-        lost = _pool_map(ctx, tasks, runs_dir, record, workers, on_done)
+        lost = _pool_map(ctx, batches, runs_dir, record, workers, on_done)
     finally:
         os.environ.pop(_WARM_ENV, None)
     if lost:
@@ -425,36 +485,57 @@ def _local_map(tasks: list[PlannedRun], runs_dir: Path, record: bool, workers: i
         # at a time, each in a fresh pool, so a run that crashes its worker fails alone.
         print(f"sweep: a worker process died; retrying {len(lost)} run(s) one at a time", file=sys.stderr)
         for t in lost:
-            if _pool_map(ctx, [t], runs_dir, record, 1, on_done):
+            if _pool_map(ctx, [[t]], runs_dir, record, 1, on_done):
                 on_done(Outcome(t.name, "failed", "worker process died while running it (twice)"))
 
 
-def _pool_map(ctx: Any, tasks: list[PlannedRun], runs_dir: Path, record: bool, workers: int,
+def _start_method() -> str:
+    """How the local pool starts its workers: ``fork`` when that is safe, else ``forkserver`` (or ``spawn``).
+
+    Forked workers start at once with everything this process has imported and loaded (numba's
+    compiled kernels included), which is most of a short sweep's start-up. Forking is unsafe in a
+    process with other threads that may hold locks: any other Python thread, or rerun's (its
+    recording streams run native threads), so with either the pool uses a clean forkserver.
+    (OpenBLAS's idle threads are safe: it re-initializes them after a fork.)
+    """
+    import multiprocessing as mp
+    import threading
+
+    methods = mp.get_all_start_methods()
+    if "fork" in methods and threading.active_count() == 1 and not any(
+            m == "rerun" or m.startswith(("rerun.", "rerun_bindings")) for m in sys.modules):
+        return "fork"
+    return "forkserver" if "forkserver" in methods else "spawn"
+
+
+def _pool_map(ctx: Any, batches: list[list[PlannedRun]], runs_dir: Path, record: bool, workers: int,
               on_done: Callable[[Outcome], None]) -> list[PlannedRun]:
-    """Runs ``tasks`` on a process pool; returns those lost to a dead worker (not reported)."""
+    """Runs the batches on a process pool; returns the runs lost to a dead worker (not reported)."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_warm_worker)
-    lost = []
+    lost: list[PlannedRun] = []
     try:
-        futures = {pool.submit(execute_one, t.scenario, str(runs_dir), t.name, record): t for t in tasks}
+        futures = {pool.submit(execute_batch, [t.scenario for t in b], str(runs_dir), [t.name for t in b], record): b
+                   for b in batches}
         for fut in as_completed(futures):
             try:
-                o = fut.result()
+                outcomes = fut.result()
             except BrokenProcessPool:
-                lost.append(futures[fut])
+                lost += futures[fut]
                 continue
-            on_done(o)
+            for o in outcomes:
+                on_done(o)
     except BaseException:
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
-    order = {t.name: i for i, t in enumerate(tasks)}
+    order = {t.name: i for i, t in enumerate(t for b in batches for t in b)}
     return sorted(lost, key=lambda t: order[t.name])
 
 
-def _dask_map(tasks: list[PlannedRun], runs_dir: Path, record: bool, scheduler: str,
+def _dask_map(batches: list[list[PlannedRun]], runs_dir: Path, record: bool, scheduler: str,
               on_done: Callable[[Outcome], None]) -> None:
     try:
         from distributed import Client, as_completed
@@ -462,17 +543,18 @@ def _dask_map(tasks: list[PlannedRun], runs_dir: Path, record: bool, scheduler: 
         raise ScenarioError("--executor dask: needs dask.distributed (pip install 'vsc-robot[dask]')") from None
     # Workers write into runs_dir themselves: it must be on a file system they all share.
     with Client(scheduler, set_as_default=False) as client:
-        futures = {client.submit(execute_one, t.scenario, str(runs_dir.resolve()), t.name, record,
-                                 key=f"vsc-run-{runs_dir.parent.name}-{t.name}-{time.time_ns()}", pure=False): t
-                   for t in tasks}
+        futures = {client.submit(execute_batch, [t.scenario for t in b], str(runs_dir.resolve()), [t.name for t in b],
+                                 record, key=f"vsc-batch-{runs_dir.parent.name}-{b[0].name}-{time.time_ns()}",
+                                 pure=False): b
+                   for b in batches}
         try:
             for fut in as_completed(list(futures), loop=client.loop):
-                t = futures[fut]
                 try:
-                    o = fut.result()
+                    outcomes = fut.result()
                 except Exception as exc:  # a lost worker or cancelled task: record, continue
-                    o = Outcome(t.name, "failed", f"dask: {type(exc).__name__}: {exc}")
-                on_done(o)
+                    outcomes = [Outcome(t.name, "failed", f"dask: {type(exc).__name__}: {exc}") for t in futures[fut]]
+                for o in outcomes:
+                    on_done(o)
         except BaseException:
             client.cancel(list(futures))
             raise
@@ -627,7 +709,7 @@ def _write_overlay(sweep_dir: Path, sweep_name: str, planned: list[PlannedRun], 
 def sweep(scenario_path: str | Path, *, grid: list[tuple[str, list[Any]]] | None = None,
           overrides: dict | None = None, out_root: str | Path = "runs", name: str | None = None,
           parallel: int | None = None, executor: str = "local", scheduler: str | None = None,
-          record: bool | None = None, progress: bool = True) -> SweepResult:
+          record: bool | None = None, batch: int | None = None, progress: bool = True) -> SweepResult:
     """Runs a sweep (resuming an interrupted one) and writes its summary.
 
     Args:
@@ -641,6 +723,8 @@ def sweep(scenario_path: str | Path, *, grid: list[tuple[str, list[Any]]] | None
         executor: ``"local"`` (process pool) or ``"dask"`` (needs ``scheduler``).
         scheduler: Dask scheduler address, e.g. ``tcp://10.0.0.5:8786``.
         record: Write recordings (default: ``[sweep].record``, else True).
+        batch: At most this many runs per lockstep batch (default: ``[sweep].batch``, else 8; 1 = each
+            run alone, through :func:`vsc_robot.run.run`).
         progress: Print progress on stderr.
 
     Returns:
@@ -666,6 +750,8 @@ def sweep(scenario_path: str | Path, *, grid: list[tuple[str, list[Any]]] | None
     if isinstance(parallel, bool) or not isinstance(parallel, int) or parallel < 0:
         raise ScenarioError(f"--parallel: must be an integer >= 0 (0 = one per core), got {parallel!r}")
     record = spec.record if record is None else record
+    batch = spec.batch if batch is None else batch
+    _check_batch(batch, "--batch")
     planned = plan(raw, spec_grid, overrides)
     sweep_name = name or spec.name or planned[0].scenario.name
     _check_name(sweep_name, "--name")
@@ -694,12 +780,14 @@ def sweep(scenario_path: str | Path, *, grid: list[tuple[str, list[Any]]] | None
 
     try:
         if todo:
+            cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+            workers = min(parallel or cores, len(todo))
             if executor == "dask":
-                _dask_map(todo, runs_dir, record, scheduler, on_done)
+                # A cluster's size is not known here: batches of at most `batch` runs, as many as that makes.
+                _dask_map(plan_batches(todo, 1, batch), runs_dir, record, scheduler, on_done)
             else:
-                cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-                workers = parallel or cores
-                _local_map(todo, runs_dir, record, min(workers, len(todo)), on_done)
+                batches = plan_batches(todo, workers, batch)
+                _local_map(batches, runs_dir, record, min(workers, len(batches)), on_done)
     except KeyboardInterrupt:
         bar.close()
         print(f"sweep {sweep_name}: interrupted; run the same command again to resume", file=sys.stderr)
@@ -725,7 +813,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         res = sweep(args.scenario or scenario.DEFAULT_SCENARIO, grid=grid, overrides=overrides_from_args(args),
                     out_root=args.out, name=args.name, parallel=args.parallel, executor=args.executor,
                     scheduler=args.scheduler, record=False if args.no_recording else None,
-                    progress=not args.quiet)
+                    batch=args.batch, progress=not args.quiet)
     except KeyboardInterrupt:
         return 130  # sweep() said how to resume; complete runs are kept
     print(format_table(res.rows, list(res.fields), wide=args.wide))
@@ -757,6 +845,8 @@ def register_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPar
     p.add_argument("--executor", choices=EXECUTORS, default="local",
                    help="local process pool (default) or a Dask cluster (needs --scheduler)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://10.0.0.5:8786")
+    p.add_argument("--batch", type=int, help="at most this many runs stepped in lockstep per worker task "
+                                             f"(default: [sweep].batch or {DEFAULT_BATCH}; 1 = each run alone)")
     p.add_argument("--no-recording", action="store_true", help="skip recording.rrd and sweep.rrd")
     p.add_argument("--wide", action="store_true", help="print every metric column (summary.csv always has them)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
