@@ -4,7 +4,7 @@ import ast
 import inspect
 from pathlib import Path
 
-from vsc_robot.controller import SlidingModeController
+from vsc_robot.controller import SlidingModeBatch, SlidingModeController
 
 PKG = Path(__file__).resolve().parents[1] / "vsc_robot"
 
@@ -33,6 +33,8 @@ def test_only_plant_imports_mujoco_and_only_nominal_imports_pinocchio():
 def test_controller_sees_time_and_positions_only():
     params = list(inspect.signature(SlidingModeController.__call__).parameters)
     assert params == ["self", "t", "q_meas"]
+    for method in (SlidingModeBatch.__call__, SlidingModeBatch.step):  # the lockstep form: (R, n) positions
+        assert list(inspect.signature(method).parameters) == ["self", "t", "q_meas"]
     src = (PKG / "controller.py").read_text()
     for forbidden in ("qvel", "mujoco", "plant"):
         assert forbidden not in src, forbidden

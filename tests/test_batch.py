@@ -1,0 +1,196 @@
+"""Lockstep batches: R runs in one MuJoCo model and one Pinocchio forest give each run exactly
+the trajectory it gets alone, fail alone, and are planned sensibly.
+
+The reference is always the single-run path (``simulate_setup`` / ``run``) on the same
+scenario, which the other test files check against closed-form dynamics and the thesis.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from vsc_robot import models, scenario, sweep
+from vsc_robot.build import batch_key, build, build_batch
+from vsc_robot.errors import ScenarioError, SimulationDiverged
+from vsc_robot.nominal import NominalModel, forest_all_terms_views
+from vsc_robot.plant import BatchPlant, Plant
+from vsc_robot.run import run, run_batch, simulate_batch_setups, simulate_setup
+from vsc_robot.trajectory import Trajectory
+
+TWO_LINK = scenario.SCENARIO_DIR / "oh1994_two_link.toml"
+SHORT = {"sim.duration": 0.3, "sim.window": [0.1, 0.3]}
+FIELDS = [f.name for f in dataclasses.fields(Trajectory)]
+
+# Runs that differ in everything a batch keeps per run.
+VARIANTS = [
+    {"plant.payload": 0.0},  # massless payload: the case appendModel does not reproduce by itself
+    {"plant.payload": 1.2, "controller.eps": 0.0025},
+    {"plant.payload": 0.6, "controller.switching": "sat", "controller.mu": 0.05, "initial.e_hat0": "matched"},
+    {"plant.payload": 0.9, "plant.joint_damping": 0.3, "nominal.payload": 0.3},
+    {"plant.payload": 1.2, "plant.torque_limit": [60.0, 25.0]},
+    {"plant.payload": 1.2, "sensor.noise_std": 2e-4, "sensor.quantization": 1e-4, "seed": 3},
+]
+
+
+def _load(overrides: dict, base=TWO_LINK) -> scenario.Scenario:
+    return scenario.load(base, {**SHORT, **overrides})
+
+
+def _assert_same(a: Trajectory, b: Trajectory) -> None:
+    for f in FIELDS:
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+
+def test_batch_trajectories_equal_single_runs_bit_for_bit():
+    scenarios = [_load(v) for v in VARIANTS]
+    outcomes = simulate_batch_setups(build_batch([build(s) for s in scenarios]))
+    alone = [simulate_setup(build(s)) for s in scenarios]
+    for v, got, ref in zip(VARIANTS, outcomes, alone):
+        assert isinstance(got, Trajectory), (v, got)
+        _assert_same(got, ref)
+    # The variants really differ (the batch is not one run copied R times).
+    assert len({float(np.abs(t.tau).max()) for t in alone}) == len(VARIANTS)
+
+
+@pytest.mark.parametrize("arm", ["ur5", "panda"])
+def test_batch_of_n_dof_arms_equals_single_runs(arm):
+    base = scenario.SCENARIO_DIR / f"{arm}.toml"
+    scenarios = [scenario.load(base, {"sim.duration": 0.1, "sim.window": [0.0, 0.1], "plant.payload": p})
+                 for p in (0.3, 0.7)]
+    outcomes = simulate_batch_setups(build_batch([build(s) for s in scenarios]))
+    for s, got in zip(scenarios, outcomes):
+        _assert_same(got, simulate_setup(build(s)))
+
+
+def test_batch_plant_steps_each_arm_like_its_own_model():
+    xml_args = [dict(payload=0.0), dict(payload=1.2, joint_damping=0.5), dict(payload=0.4, torque_limit=(5.0, 2.0))]
+    singles = [Plant(models.compose("two_link", **a)) for a in xml_args]
+    batch = BatchPlant(models.compose_batch([models.compose_root("two_link", **a) for a in xml_args]), 3)
+    rng = np.random.default_rng(0)
+    q0, qd0 = rng.normal(size=(3, 2)), rng.normal(size=(3, 2))
+    batch.reset(q0, qd0)
+    for r, p in enumerate(singles):
+        p.reset(q0[r], qd0[r])
+    for _ in range(500):
+        tau = rng.normal(scale=20.0, size=(3, 2))
+        batch.ctrl[:] = tau
+        batch.advance()
+        for r, p in enumerate(singles):
+            p.step(tau[r])
+    for r, p in enumerate(singles):
+        np.testing.assert_array_equal(batch.qpos[r], p.qpos)
+        np.testing.assert_array_equal(batch.qvel[r], p.qvel)
+    assert batch.simulator_warnings() == ""
+
+
+def test_forest_terms_are_the_arms_terms_on_the_diagonal_blocks():
+    payloads = [0.0, 0.6, 0.0, 1.2]
+    noms = [NominalModel(models.compose("two_link", m)) for m in payloads]
+    update, h0, nle, g0 = forest_all_terms_views(noms)
+    rng = np.random.default_rng(1)
+    q, qd = rng.normal(size=8), rng.normal(size=8)
+    update(q, qd)
+    for r, nom in enumerate(noms):
+        blk = slice(2 * r, 2 * r + 2)
+        u1, h1, n1, g1 = nom.all_terms_views()
+        u1(q[blk].copy(), qd[blk].copy())
+        np.testing.assert_array_equal(np.triu(h0[blk, blk]), np.triu(h1))
+        np.testing.assert_array_equal(nle[blk], n1)
+        np.testing.assert_array_equal(g0[blk], g1)
+    full = np.triu(h0) + np.triu(h0, 1).T
+    off = full - np.kron(np.eye(4), np.ones((2, 2))) * full
+    assert np.all(off == 0.0)  # the trees do not couple
+
+
+def test_diverging_run_fails_alone_with_the_reason_it_gets_alone():
+    scenarios = [_load({}), _load({"sim.max_abs_velocity": 0.01}), _load({"controller.eps": 0.01})]
+    outcomes = simulate_batch_setups(build_batch([build(s) for s in scenarios]))
+    with pytest.raises(SimulationDiverged) as alone:
+        simulate_setup(build(scenarios[1]))
+    assert isinstance(outcomes[1], SimulationDiverged) and str(outcomes[1]) == str(alone.value)
+    assert "max_abs_velocity" in str(outcomes[1])
+    for i in (0, 2):  # the others never noticed
+        _assert_same(outcomes[i], simulate_setup(build(scenarios[i])))
+
+
+def test_run_batch_writes_what_run_writes(tmp_path):
+    scenarios = [_load({"plant.payload": 0.4}), _load({"plant.payload": 0.4, "sim.max_abs_velocity": 0.01}),
+                 _load({"plant.payload": 1.0})]
+    names = ["a", "b", "c"]
+    results = run_batch(scenarios, tmp_path / "batch", names, record=False)
+    assert [r.status for r in results] == ["ok", "failed", "ok"]
+    for s, name, res in zip(scenarios, names, results):
+        ref = run(s, tmp_path / "single", name=name, record=False)
+        assert res.status == ref.status and res.reason == ref.reason and res.metrics == ref.metrics
+        got_files = sorted(p.name for p in (tmp_path / "batch" / name).iterdir())
+        assert got_files == sorted(p.name for p in (tmp_path / "single" / name).iterdir())
+        for f in got_files:
+            if f.endswith(".json"):
+                assert json.loads((tmp_path / "batch" / name / f).read_text()) == \
+                    json.loads((tmp_path / "single" / name / f).read_text()), f
+        if res.status == "ok":
+            _assert_same(Trajectory.load(tmp_path / "batch" / name / "trajectory.npz"),
+                         Trajectory.load(tmp_path / "single" / name / "trajectory.npz"))
+
+
+def test_run_batch_falls_back_to_single_runs_when_runs_cannot_share_a_model(tmp_path):
+    # Different physics steps cannot share one MuJoCo model: build_batch refuses, run_batch runs each alone.
+    scenarios = [_load({}), _load({"plant.physics_dt": 5e-5, "controller.control_dt": 1e-4})]
+    with pytest.raises(ValueError, match="batch keys"):
+        build_batch([build(s) for s in scenarios])
+    results = run_batch(scenarios, tmp_path, ["a", "b"], record=False)
+    for s, name, res in zip(scenarios, ["a", "b"], results):
+        assert res.status == "ok"
+        _assert_same(Trajectory.load(tmp_path / name / "trajectory.npz"), simulate_setup(build(s)))
+
+
+def test_run_batch_reports_a_scenario_that_does_not_build(tmp_path):
+    good = _load({})
+    bad = dataclasses.replace(good, plant=dataclasses.replace(good.plant, model="no_such_arm"))
+    results = run_batch([good, bad, good], tmp_path, ["a", "b", "c"], record=False)
+    assert [r.status for r in results] == ["ok", "failed", "ok"]
+    assert "no_such_arm" in results[1].reason and results[1].directory is None
+    assert not (tmp_path / "b").exists()
+
+
+def _planned(overrides_list):
+    return [sweep.PlannedRun(f"r{i}", {}, _load(o)) for i, o in enumerate(overrides_list)]
+
+
+def test_plan_batches_groups_by_key_splits_for_workers_and_caps_size():
+    runs = _planned([{"plant.payload": 0.1 * i} for i in range(10)] + [{"sim.duration": 0.2, "sim.window": [0.1, 0.2]}] * 2)
+    assert len({batch_key(t.scenario) for t in runs}) == 2
+    batches = sweep.plan_batches(runs, workers=2, max_batch=8)
+    assert sorted(t.name for b in batches for t in b) == sorted(t.name for t in runs)  # each run once
+    for b in batches:
+        assert len({batch_key(t.scenario) for t in b}) == 1
+    sizes = sorted(len(b) for b in batches)
+    assert sizes == [1, 1, 5, 5]  # 10 runs over 2 workers; the 2 short runs also one per worker
+    assert max(len(b) for b in sweep.plan_batches(runs, workers=1, max_batch=3)) == 3
+    assert all(len(b) == 1 for b in sweep.plan_batches(runs, workers=2, max_batch=1))
+
+
+def test_sweep_batched_and_unbatched_give_the_same_table(tmp_path):
+    grid = [("plant.payload", [0.0, 1.2]), ("controller.eps", [0.01, 0.005])]
+    kw = dict(grid=grid, overrides=SHORT, parallel=1, record=False, progress=False)
+    batched = sweep.sweep(TWO_LINK, out_root=tmp_path / "b", name="s", batch=4, **kw)
+    alone = sweep.sweep(TWO_LINK, out_root=tmp_path / "a", name="s", batch=1, **kw)
+    assert batched.n_failed == alone.n_failed == 0
+    assert (tmp_path / "b" / "s" / "summary.csv").read_text() == (tmp_path / "a" / "s" / "summary.csv").read_text()
+
+
+@pytest.mark.parametrize("value", [0, -1, 1.5, True, 1000])
+def test_bad_batch_size_names_the_flag_and_range(tmp_path, value):
+    with pytest.raises(ScenarioError, match=r"--batch: must be an integer in \[1, 256\]"):
+        sweep.sweep(TWO_LINK, grid=[("plant.payload", [0.0])], overrides=SHORT, out_root=tmp_path, batch=value,
+                    parallel=1, record=False, progress=False)
+
+
+def test_batch_table_key_is_validated():
+    with pytest.raises(ScenarioError, match=r"sweep.batch: must be an integer in \[1, 256\]"):
+        sweep.parse_sweep_table({"grid": {"plant.payload": [0.0]}, "batch": "eight"})
+    assert sweep.parse_sweep_table({"grid": {"plant.payload": [0.0]}, "batch": 3}).batch == 3
