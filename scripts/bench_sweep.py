@@ -1,11 +1,15 @@
 """Sweep throughput vs the single-run step rate and the bare ``mj_step`` rate, measured in one process.
 
-A 16-run two-link sweep (4 payloads x 4 eps) on the local process pool, with and without
-recordings. Prints closed-loop steps per second over all runs, the cost per run-step, and
-its ratios to the bare MuJoCo step and to a single run executed here. Target: sweep cost
-per run-step <= 2x the bare mj_step cost on 2 cores.
+A 16-run two-link sweep (4 payloads x 4 eps) on the local process pool. Prints closed-loop
+steps per second over all runs (sweep wall time, start-up included), the cost per run-step,
+and its ratios to the bare MuJoCo step and to a single run executed here. Target: sweep
+cost per run-step <= 2x the bare mj_step cost on 2 cores.
 
-    python scripts/bench_sweep.py                  # both variants
+Variants: the sweep as it runs by default minus recordings (lockstep batches of up to 8
+runs per worker task), repeated to show the spread; the same sweep with one run per task
+(``--batch 1``: the batching gain); and with recordings (I/O on top of the closed loop).
+
+    python scripts/bench_sweep.py                  # all variants
     python scripts/bench_sweep.py --no-recording   # skip the recording variant
 """
 
@@ -28,9 +32,11 @@ GRID = [("plant.payload", [0.0, 0.4, 0.8, 1.2]), ("controller.eps", [0.02, 0.01,
 
 
 def bench_sweep(out: Path, label: str, overrides: dict, parallel: int, record: bool, bare_us: float,
-                single_us: float) -> None:
-    res = sweep.sweep(BASE, grid=GRID, overrides=overrides, out_root=out, name=label.replace(", ", "_").replace(" ", "_"), parallel=parallel,
-                      record=record, progress=False)
+                single_us: float, batch: int | None = None, detail: bool = True) -> float | None:
+    """Runs the sweep once and prints its figures; returns the cost per run-step / bare mj_step."""
+    name = "".join(c if c.isalnum() else "_" for c in label)
+    res = sweep.sweep(BASE, grid=GRID, overrides=overrides, out_root=out, name=name, parallel=parallel,
+                      record=record, batch=batch, progress=False)
     if res.n_failed:
         reasons = sorted({o.reason for o in res.outcomes if o.status != "ok"})
         print(f"{label}: {res.n_failed}/{len(res.outcomes)} runs failed ({'; '.join(reasons)[:200]}); "
@@ -38,13 +44,15 @@ def bench_sweep(out: Path, label: str, overrides: dict, parallel: int, record: b
     steps = res.n_steps
     if not steps:
         print(f"{label}: no run completed")
-        return
+        return None
     per_step_us = res.wall_time_s / steps * 1e6
     sim_s = sum(o.wall_time_s for o in res.outcomes)
     worker_s = sum(o.total_time_s for o in res.outcomes)
     print(f"{label}: {len(res.outcomes)} runs, {steps} steps in {res.wall_time_s:.2f} s wall "
           f"({parallel} workers) -> {steps / res.wall_time_s:,.0f} steps/s, {per_step_us:.2f} us per run-step")
     print(f"    per run-step / bare mj_step = {per_step_us / bare_us:.2f}x   (target <= 2x)")
+    if not detail:
+        return per_step_us / bare_us
     print(f"    per run-step / single-run step = {per_step_us / single_us:.2f}x   (ideal 1/{parallel} = "
           f"{1 / parallel:.2f}x)")
     print(f"    per-run overhead outside the closed loop: {(worker_s - sim_s) / len(res.outcomes) * 1e3:.0f} ms "
@@ -53,13 +61,15 @@ def bench_sweep(out: Path, label: str, overrides: dict, parallel: int, record: b
     print(f"    worker time in the closed loop: {sim_s / worker_s:.0%} (rest: build, metrics, writes); "
           f"worker busy / (wall x workers) = {worker_s / (res.wall_time_s * parallel):.0%} "
           "(rest: pool start-up, imports, scheduling)")
+    return per_step_us / bare_us
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=5.0, help="simulated time per run, s (default 5.0)")
     ap.add_argument("--parallel", type=int, default=0, help="worker processes (default: one per core)")
-    ap.add_argument("--no-recording", action="store_true", help="only the variant without recordings")
+    ap.add_argument("--no-recording", action="store_true", help="skip the variant with recordings")
+    ap.add_argument("--repeat", type=int, default=3, help="repetitions of the main variant (default 3)")
     args = ap.parse_args()
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     parallel = args.parallel or cores
@@ -80,9 +90,18 @@ def main() -> int:
         print(f"bare mj_step:   {bare_us:.2f} us/step ({1e6 / bare_us:,.0f} steps/s; best of 5)")
         print(f"single run:     {single_us:.2f} us/step ({1e6 / single_us:,.0f} steps/s) = {single_us / bare_us:.2f}x "
               "bare (closed loop only, this process)")
-        bench_sweep(tmp, "sweep, no recording", overrides, parallel, False, bare_us, single_us)
+        ratios = [bench_sweep(tmp, f"sweep, lockstep batches, no recording, #{i + 1}", overrides, parallel, False,
+                              bare_us, single_us, detail=i == 0) for i in range(max(1, args.repeat))]
+        unbatched = bench_sweep(tmp, "sweep, one run per task (--batch 1), no recording", overrides, parallel, False,
+                                bare_us, single_us, batch=1, detail=False)
         if not args.no_recording:
-            bench_sweep(tmp, "sweep, recording", overrides, parallel, True, bare_us, single_us)
+            bench_sweep(tmp, "sweep, lockstep batches, with recordings", overrides, parallel, True, bare_us, single_us)
+        ok = [r for r in ratios if r is not None]
+        if ok:
+            print(f"summary: sweep cost per run-step / bare mj_step = {min(ok):.2f}x best, {max(ok):.2f}x worst of "
+                  f"{len(ok)} (target <= 2x: {'met' if max(ok) <= 2.0 else 'NOT met'} in every repetition)"
+                  + (f"; lockstep batching gains {unbatched / (sum(ok) / len(ok)):.2f}x over one run per task"
+                     if unbatched else ""))
     print(f"(benchmark took {time.perf_counter() - t_start:.0f} s; load average {os.getloadavg()[0]:.1f} "
           f"at the start {load0:.1f}: other processes share these cores, compare ratios from one invocation)")
     return 0
