@@ -82,13 +82,13 @@ class Plant:
         m, d = self.model, mujoco.MjData(self.model)
         ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in bodies], dtype=np.intp)
         q_traj = np.ascontiguousarray(q_traj, dtype=float)
-        out = np.empty((len(q_traj), len(ids), 3))
-        qpos, xpos, kinematics, take = d.qpos, d.xpos, mujoco.mj_kinematics, np.take
-        for k in range(len(q_traj)):  # buffers bound once: the loop is call overhead
+        every = np.empty((len(q_traj), m.nbody, 3))
+        qpos, xpos, kinematics = d.qpos, d.xpos, mujoco.mj_kinematics
+        for k in range(len(q_traj)):  # buffers bound once, whole-array copies: the loop is call overhead
             qpos[:] = q_traj[k]
             kinematics(m, d)
-            take(xpos, ids, axis=0, out=out[k])
-        return out
+            every[k] = xpos
+        return every[:, ids]
 
     def body_names(self) -> list[str]:
         """Names of all bodies but the world, in tree order."""
