@@ -319,3 +319,17 @@ def test_a_killed_worker_loses_no_run(tmp_path, capfd):
     fresh = sweep.sweep(BASE, grid=grid, overrides=over, out_root=tmp_path / "fresh", name="k", parallel=1,
                         record=False, progress=False)
     assert (tmp_path / "k" / "summary.csv").read_text() == (tmp_path / "fresh" / "k" / "summary.csv").read_text()
+
+
+# --------------------------------------------------------------------------- worker start-up
+
+
+def test_pool_forks_only_while_no_other_threads_can_hold_locks():
+    # Fresh interpreters: forking is chosen with the run modules loaded, never once rerun (which starts
+    # native threads at import) or another Python thread is there.
+    code = ("import threading, vsc_robot.run, vsc_robot.sweep as s; a = s._start_method(); "
+            "t = threading.Thread(target=threading.Event().wait, args=(5,), daemon=True); t.start(); "
+            "b = s._start_method(); import rerun; print(a, b, s._start_method())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "MUJOCO_GL": "egl"}).stdout.split()
+    assert out == ["fork", "forkserver", "forkserver"]

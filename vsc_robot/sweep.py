@@ -535,7 +535,7 @@ def _pool_map(ctx: Any, batches: list[list[PlannedRun]], runs_dir: Path, record:
     return sorted(lost, key=lambda t: order[t.name])
 
 
-def _dask_map(batches: list[list[PlannedRun]], runs_dir: Path, record: bool, scheduler: str,
+def _dask_map(tasks: list[PlannedRun], runs_dir: Path, record: bool, scheduler: str, max_batch: int,
               on_done: Callable[[Outcome], None]) -> None:
     try:
         from distributed import Client, as_completed
@@ -543,6 +543,9 @@ def _dask_map(batches: list[list[PlannedRun]], runs_dir: Path, record: bool, sch
         raise ScenarioError("--executor dask: needs dask.distributed (pip install 'vsc-robot[dask]')") from None
     # Workers write into runs_dir themselves: it must be on a file system they all share.
     with Client(scheduler, set_as_default=False) as client:
+        # As many batches as the cluster has worker threads (at most max_batch runs each).
+        slots = sum(w.get("nthreads", 1) for w in client.scheduler_info().get("workers", {}).values())
+        batches = plan_batches(tasks, max(1, slots), max_batch)
         futures = {client.submit(execute_batch, [t.scenario for t in b], str(runs_dir.resolve()), [t.name for t in b],
                                  record, key=f"vsc-batch-{runs_dir.parent.name}-{b[0].name}-{time.time_ns()}",
                                  pure=False): b
@@ -783,8 +786,7 @@ def sweep(scenario_path: str | Path, *, grid: list[tuple[str, list[Any]]] | None
             cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
             workers = min(parallel or cores, len(todo))
             if executor == "dask":
-                # A cluster's size is not known here: batches of at most `batch` runs, as many as that makes.
-                _dask_map(plan_batches(todo, 1, batch), runs_dir, record, scheduler, on_done)
+                _dask_map(todo, runs_dir, record, scheduler, batch, on_done)
             else:
                 batches = plan_batches(todo, workers, batch)
                 _local_map(batches, runs_dir, record, min(workers, len(batches)), on_done)
