@@ -8,17 +8,18 @@ preallocated arrays. Nothing logged feeds back into the simulation.
 
 from __future__ import annotations
 
-from typing import Callable
-
 import math
+from typing import Callable
 
 import numba
 import numpy as np
 
-from vsc_robot.controller import SlidingModeBatch
+from vsc_robot.controller import SIGNALS, SlidingModeBatch
 from vsc_robot.errors import SimulationDiverged
 from vsc_robot.plant import BatchPlant, Plant
 from vsc_robot.trajectory import Trajectory
+
+_TAU = SIGNALS.index("tau")  # the torque's row in the signal buffer (2 + _TAU in a log row)
 
 
 def substeps(control_dt: float, physics_dt: float) -> int:
@@ -42,22 +43,25 @@ def _record(k, qpos, qvel, signals, ctrl, log, vmax):
     for i in range(qpos.shape[0]):
         log[k, 0, i] = qpos[i]
         log[k, 1, i] = qvel[i]
-        tau = signals[7, i]
+        tau = signals[_TAU, i]
         if not (math.isfinite(tau) and math.isfinite(qvel[i]) and abs(qvel[i]) <= vmax):
             ok = False
     for r in range(signals.shape[0]):
         for i in range(signals.shape[1]):
             log[k, 2 + r, i] = signals[r, i]
     for i in range(qpos.shape[0]):
-        ctrl[i] = signals[7, i] if ok else 0.0
+        ctrl[i] = signals[_TAU, i] if ok else 0.0
     return ok
 
 
 @numba.njit(cache=True, nogil=True)
 def _record_batch(k, qpos, qvel, signals, ctrl, logs, active, failed_at, vmax):
-    """_record for every active run r (logs[r] is its log, vmax[r] its velocity guard). A run that fails its check at step k is
-    deactivated (failed_at[r] = k) and parked at rest with zero torque, so it cannot disturb the
-    shared simulator while the other runs go on."""
+    """_record for every active run r (logs[r] is its log, vmax[r] its velocity guard).
+
+    A run that fails its check at step k is deactivated (failed_at[r] = k), its velocity zeroed and
+    its torque held at zero: a passive arm released from rest stays bounded, so it cannot disturb
+    the shared simulator while the other runs go on.
+    """
     for r in range(qpos.shape[0]):
         if active[r]:
             if not _record(k, qpos[r], qvel[r], signals[r], ctrl[r], logs[r], vmax[r]):
@@ -84,8 +88,8 @@ def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, durat
 
     Args:
         plant: The true plant (its state is reset here).
-        controller: ``__call__(t, q_meas) -> tau`` with a ``signals`` buffer (see controller.SIGNALS);
-            already ``reset``.
+        controller: ``__call__(t, q_meas) -> tau`` with a ``signals`` buffer (rows controller.SIGNALS;
+            the loop logs it and applies its ``tau`` row); already ``reset``.
         q0: Initial joint angles, shape (n,), rad.
         qd0: Initial joint velocities, shape (n,), rad/s.
         duration: Horizon T, s.
@@ -116,7 +120,7 @@ def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, durat
             qm_log[k] = q_meas
         controller(k * control_dt, q_meas)
         if not _record(k, qpos, qvel, signals, ctrl, log, vmax):
-            raise SimulationDiverged(divergence_reason(k, k * control_dt, log[k, 1], log[k, 9], vmax))
+            raise SimulationDiverged(divergence_reason(k, k * control_dt, log[k, 1], log[k, 2 + _TAU], vmax))
         advance(n_sub)
     return to_trajectory(np.arange(n_steps) * control_dt, log, qm_log)
 
@@ -173,7 +177,7 @@ def simulate_batch(plant: BatchPlant, controller: SlidingModeBatch, *, q0: np.nd
     for r in range(R):
         k = int(failed_at[r])
         if k >= 0:
-            out.append(SimulationDiverged(divergence_reason(k, t[k], logs[r, k, 1], logs[r, k, 9], vmax[r])))
+            out.append(SimulationDiverged(divergence_reason(k, t[k], logs[r, k, 1], logs[r, k, 2 + _TAU], vmax[r])))
             continue
         try:
             out.append(to_trajectory(t, logs[r], None if qm_logs is None else qm_logs[r]))
