@@ -73,27 +73,6 @@ class NominalModel:
         update(np.zeros(self.n_joints), np.zeros(self.n_joints))  # allocates the outputs once
         return update, data.M, data.nle, data.g
 
-    def append_to(self, forest: "pin.Model") -> "pin.Model":
-        """``forest`` with this arm appended as one more tree under its universe (see :func:`forest_all_terms_views`).
-
-        appendModel recombines the bodies' inertias of every tree (not bit-identical for a massless
-        payload): call :meth:`copy_tree_into` on the finished forest for each tree.
-        """
-        n0 = forest.njoints
-        model = pin.Model(self.model)
-        for j in range(1, model.njoints):  # unique names: appendModel refuses duplicates
-            model.names[j] = f"t{n0}_{model.names[j]}"
-        for f in model.frames:
-            if f.name != "universe":
-                f.name = f"t{n0}_{f.name}"
-        return pin.appendModel(forest, model, 0, pin.SE3.Identity())
-
-    def copy_tree_into(self, forest: "pin.Model", first_joint: int) -> None:
-        """Sets the joints' inertias and placements of the tree starting at ``first_joint`` to this arm's."""
-        for j in range(1, self.model.njoints):
-            forest.inertias[first_joint + j - 1] = self.model.inertias[j]
-            forest.jointPlacements[first_joint + j - 1] = self.model.jointPlacements[j]
-
     def joint_limits(self) -> np.ndarray:
         """Joint ranges recorded in the model, shape (n, 2), rad (+-inf where none).
 
@@ -125,11 +104,22 @@ def forest_all_terms_views(nominals: list[NominalModel]):
     """
     forest = pin.Model()
     firsts = []
-    for nom in nominals:
+    for r, nom in enumerate(nominals):
         firsts.append(forest.njoints)
-        forest = nom.append_to(forest)
+        tree = pin.Model(nom.model)
+        for j in range(1, tree.njoints):  # unique names: appendModel refuses duplicates
+            tree.names[j] = f"r{r}/{tree.names[j]}"
+        for frame in tree.frames:
+            if frame.name != "universe":
+                frame.name = f"r{r}/{frame.name}"
+        forest = pin.appendModel(forest, tree, 0, pin.SE3.Identity())
+    # appendModel recombines the bodies' inertias of every tree it copies (not bit for bit: it differs
+    # in the last digits with a massless payload), so each arm's joint inertias and placements are
+    # copied back once the forest is complete.
     for nom, first in zip(nominals, firsts):
-        nom.copy_tree_into(forest, first)
+        for j in range(1, nom.model.njoints):
+            forest.inertias[first + j - 1] = nom.model.inertias[j]
+            forest.jointPlacements[first + j - 1] = nom.model.jointPlacements[j]
     forest.gravity = nominals[0].model.gravity
     if any(not np.array_equal(n.model.gravity.linear, forest.gravity.linear) for n in nominals):
         raise ValueError("forest_all_terms_views: the nominal models differ in gravity")
