@@ -789,6 +789,9 @@ def sweep(scenario_path: str | Path, *, grid: list[tuple[str, list[Any]]] | None
                 _dask_map(todo, runs_dir, record, scheduler, batch, on_done)
             else:
                 batches = plan_batches(todo, workers, batch)
+                if progress and len(batches) < len(todo):  # results arrive a batch at a time: say so
+                    print(f"sweep {sweep_name}: {len(todo)} runs in {len(batches)} lockstep batches on "
+                          f"{min(workers, len(batches))} worker(s)", file=sys.stderr, flush=True)
                 _local_map(batches, runs_dir, record, min(workers, len(batches)), on_done)
     except KeyboardInterrupt:
         bar.close()
