@@ -310,8 +310,10 @@ def test_a_killed_worker_loses_no_run(tmp_path, capfd):
     over = {"sim.duration": 0.5, "sim.window": [0.1, 0.5]}
     killer = threading.Thread(target=kill_one_worker_after_the_first_result)
     killer.start()
+    # One run per task, so that runs are still pending when the first result lands (two equal lockstep
+    # batches would finish together); a lost batch is retried run by run through the same path.
     res = sweep.sweep(BASE, grid=grid, overrides=over, out_root=tmp_path, name="k", parallel=2, record=False,
-                      progress=False)
+                      batch=1, progress=False)
     killer.join()
     assert killed
     assert "a worker process died; retrying" in capfd.readouterr().err
