@@ -27,15 +27,20 @@ from vsc_robot.build import plant_xml
 from vsc_robot.plant import bare_step_cost_us
 from vsc_robot.run import run
 
-BASE = scenario.SCENARIO_DIR / "oh1994_two_link.toml"
-GRID = [("plant.payload", [0.0, 0.4, 0.8, 1.2]), ("controller.eps", [0.02, 0.01, 0.005, 0.0025])]
+EPS = [0.02, 0.01, 0.005, 0.0025]
 
 
-def bench_sweep(out: Path, label: str, overrides: dict, parallel: int, record: bool, bare_us: float,
-                single_us: float, batch: int | None = None, detail: bool = True) -> float | None:
+def grid_for(s: scenario.Scenario) -> list[tuple[str, list[float]]]:
+    """4 true payloads over the nominal range x 4 eps (two-link: 0, 0.4, 0.8, 1.2 kg)."""
+    lo, hi = s.nominal.payload_min, s.nominal.payload_max
+    return [("plant.payload", [round(lo + (hi - lo) * i / 3, 6) for i in range(4)]), ("controller.eps", EPS)]
+
+
+def bench_sweep(base: Path, grid: list, out: Path, label: str, overrides: dict, parallel: int, record: bool,
+                bare_us: float, single_us: float, batch: int | None = None, detail: bool = True) -> float | None:
     """Runs the sweep once and prints its figures; returns the cost per run-step / bare mj_step."""
     name = "".join(c if c.isalnum() else "_" for c in label)
-    res = sweep.sweep(BASE, grid=GRID, overrides=overrides, out_root=out, name=name, parallel=parallel,
+    res = sweep.sweep(base, grid=grid, overrides=overrides, out_root=out, name=name, parallel=parallel,
                       record=record, batch=batch, progress=False)
     if res.n_failed:
         reasons = sorted({o.reason for o in res.outcomes if o.status != "ok"})
@@ -70,6 +75,8 @@ def main() -> int:
     ap.add_argument("--parallel", type=int, default=0, help="worker processes (default: one per core)")
     ap.add_argument("--no-recording", action="store_true", help="skip the variant with recordings")
     ap.add_argument("--repeat", type=int, default=3, help="repetitions of the main variant (default 3)")
+    ap.add_argument("--scenario", default="oh1994_two_link",
+                    help="base scenario (default oh1994_two_link; e.g. ur5, panda): 4 payloads x 4 eps")
     args = ap.parse_args()
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     parallel = args.parallel or cores
@@ -77,7 +84,9 @@ def main() -> int:
     t_start = time.perf_counter()
     load0 = os.getloadavg()[0]
 
-    s = scenario.load(BASE, overrides)
+    base = scenario.SCENARIO_DIR / f"{args.scenario}.toml"
+    s = scenario.load(base, overrides)
+    grid = grid_for(s)
     # The baseline is noisy too: the best of five is the conservative choice (largest ratios).
     bare_us = min(bare_step_cost_us(plant_xml(s), n_steps=50_000) for _ in range(5))
     with tempfile.TemporaryDirectory() as tmp:
@@ -85,17 +94,17 @@ def main() -> int:
         run(s, tmp / "warm", record=False)  # imports and caches out of the timing
         res = run(s, tmp / "single", record=False)
         single_us = res.wall_time_s / res.n_steps * 1e6
-        print(f"machine: {cores} cores; {len(GRID[0][1]) * len(GRID[1][1])}-run sweep, T = {args.duration:g} s "
+        print(f"machine: {cores} cores; {len(grid[0][1]) * len(grid[1][1])}-run {args.scenario} sweep, T = {args.duration:g} s "
               f"per run, physics_dt = control_dt = {s.control_dt:g} s")
         print(f"bare mj_step:   {bare_us:.2f} us/step ({1e6 / bare_us:,.0f} steps/s; best of 5)")
         print(f"single run:     {single_us:.2f} us/step ({1e6 / single_us:,.0f} steps/s) = {single_us / bare_us:.2f}x "
               "bare (closed loop only, this process)")
-        ratios = [bench_sweep(tmp, f"sweep, lockstep batches, no recording, #{i + 1}", overrides, parallel, False,
+        ratios = [bench_sweep(base, grid, tmp, f"sweep, lockstep batches, no recording, #{i + 1}", overrides, parallel, False,
                               bare_us, single_us, detail=i == 0) for i in range(max(1, args.repeat))]
-        unbatched = bench_sweep(tmp, "sweep, one run per task (--batch 1), no recording", overrides, parallel, False,
+        unbatched = bench_sweep(base, grid, tmp, "sweep, one run per task (--batch 1), no recording", overrides, parallel, False,
                                 bare_us, single_us, batch=1, detail=False)
         if not args.no_recording:
-            bench_sweep(tmp, "sweep, lockstep batches, with recordings", overrides, parallel, True, bare_us, single_us)
+            bench_sweep(base, grid, tmp, "sweep, lockstep batches, with recordings", overrides, parallel, True, bare_us, single_us)
         ok = [r for r in ratios if r is not None]
         if ok:
             print(f"summary: sweep cost per run-step / bare mj_step = {min(ok):.2f}x best, {max(ok):.2f}x worst of "

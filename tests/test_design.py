@@ -137,3 +137,23 @@ def test_build_uses_computed_design_when_empty():
     setup = build.build(s)
     assert setup.design.rho_quad.shape == (6, 21)
     assert np.all(setup.design.sat_b_min > 0)
+
+
+def test_computed_design_is_reused_only_across_runs_it_cannot_differ_for():
+    # A sweep over eps and the true payload designs once; a change of any design input designs anew,
+    # and the reused design is the one design_for_scenario gives for that scenario.
+    base = {"controller.beta": [], "controller.rho_const": [], "controller.rho_quad": [], "controller.sat_a_min": [],
+            "controller.sat_a_max": [], "controller.sat_b_min": [], "controller.sat_b_max": []}
+    ref, nominal, path = _setup("oh1994_two_link", base)
+    first = build.computed_design(ref, nominal, path)
+    for same in ({"controller.eps": 0.0025}, {"plant.payload": 0.3}, {"controller.switching": "sat"},
+                 {"plant.joint_damping": 0.2}):
+        s, nom, p = _setup("oh1994_two_link", {**base, **same})
+        assert build.computed_design(s, nom, p) is first, same
+    for other in ({"nominal.payload": 0.5}, {"controller.region_cs": 0.8}, {"seed": 4},
+                  {"controller.design_margin": 0.1}, {"path.omega": 1.0}):
+        s, nom, p = _setup("oh1994_two_link", {**base, **other})
+        d = build.computed_design(s, nom, p)
+        assert d is not first, other
+        np.testing.assert_array_equal(d.sat_b_max, design.design_for_scenario(s, nom, p).sat_b_max)
+    np.testing.assert_array_equal(first.rho_quad, design.design_for_scenario(ref, nominal, path).rho_quad)

@@ -67,15 +67,39 @@ def nominal_model(s: Scenario, payload: float | None = None) -> NominalModel:
     return NominalModel(xml, gravity=p.gravity)
 
 
+def design_inputs(s: Scenario) -> tuple:
+    """Everything :func:`vsc_robot.design.design_for_scenario` reads from a scenario (and its nominal
+    model and path): scenarios with equal inputs have the same design. The true payload, eps, the
+    law, the plant's damping and limits, the sensor and the initial state are not among them."""
+    p, c = s.plant, s.controller
+    return (str(models.model_path(p.model)), p.inertia, p.gravity, p.physics_dt, s.nominal, s.path,
+            c.surface_slope, c.region_cs, c.region_cz, c.region_norm, c.gamma, c.design_domain, c.design_margin,
+            s.seed)
+
+
+_DESIGNS: dict[tuple, object] = {}  # design_inputs -> Design: a sweep over eps or the true payload designs once
+_DESIGNS_MAX = 16
+
+
+def computed_design(s: Scenario, nominal: NominalModel, path: CosinePath):
+    """:func:`vsc_robot.design.design_for_scenario`, memoized on :func:`design_inputs` (it is pure)."""
+    from vsc_robot import design as design_mod
+
+    key = design_inputs(s)
+    if key not in _DESIGNS:
+        if len(_DESIGNS) >= _DESIGNS_MAX:
+            _DESIGNS.pop(next(iter(_DESIGNS)))
+        _DESIGNS[key] = design_mod.design_for_scenario(s, nominal, path)
+    return _DESIGNS[key]
+
+
 def scenario_design(s: Scenario, nominal: NominalModel, path: CosinePath) -> Ch4Design:
     """The design numbers: from the scenario where given, else computed (vsc_robot.design)."""
     c = s.controller
     given = {k: getattr(c, k) for k in ("beta", "rho_const", "rho_quad", "sat_a_min", "sat_a_max", "sat_b_min",
                                         "sat_b_max")}
     if not all(given.values()):
-        from vsc_robot import design as design_mod
-
-        computed = design_mod.design_for_scenario(s, nominal, path)
+        computed = computed_design(s, nominal, path)
         fields = {k: (np.asarray(v, float) if v else getattr(computed, k)) for k, v in given.items()}
     else:
         fields = {k: np.asarray(v, float) for k, v in given.items()}
