@@ -132,7 +132,8 @@ def run_batch(scenarios: list[Scenario], out_root: str | Path, names: list[str],
         record: Write ``recording.rrd`` files.
 
     Returns:
-        One result per scenario, in order.
+        One result per scenario, in order; a batched run's ``wall_time_s`` is its share (1/R) of the
+        batch's simulation time.
     """
     results: list[RunResult | None] = [None] * len(scenarios)
     built: list[tuple[int, Setup]] = []
