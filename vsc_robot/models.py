@@ -21,7 +21,7 @@ from dm_control import mjcf  # noqa: E402
 
 from vsc_robot.errors import ScenarioError  # noqa: E402
 
-MJCF_DIR = Path(__file__).resolve().parents[1] / "assets" / "mjcf"
+from vsc_robot.shipped import MJCF_DIR  # noqa: E402  (the checkout's assets/mjcf or the installed package data)
 
 
 def model_path(model: str) -> Path:

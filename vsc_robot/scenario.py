@@ -21,11 +21,11 @@ from pathlib import Path
 from typing import Any
 
 from vsc_robot.errors import ScenarioError
+from vsc_robot.shipped import SCENARIO_DIR  # the checkout's scenarios/ or the installed package data
 
 Vec = tuple[float, ...]
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-SCENARIO_DIR = REPO_ROOT / "scenarios"
 DEFAULT_SCENARIO = SCENARIO_DIR / "oh1994_two_link.toml"
 MAX_SCENARIO_BYTES = 16 * 2**20  # a larger "scenario" is some other file: refuse it before reading it
 

@@ -39,7 +39,7 @@ from vsc_robot.chapters.normal_form import SIGNAL_INFO, SIGNAL_NAMES
 from vsc_robot.errors import ScenarioError
 from vsc_robot.chapters.normal_form import ChainObserver, NormalFormController
 from vsc_robot.plant import Plant
-from vsc_robot.scenario import REPO_ROOT, apply_overrides, build_dataclass, check_field, parse_value
+from vsc_robot.scenario import SCENARIO_DIR, apply_overrides, build_dataclass, check_field, parse_value
 from vsc_robot.simulate import simulate
 from vsc_robot.trajectory import Trajectory
 
@@ -50,7 +50,7 @@ METRIC_UNITS = {"peak_abs_x1": "rad", "peak_abs_x2": "rad/s", "peak_abs_x1_hat":
                 "u_total_variation_per_s": "N m/s"}
 #: Subdirectory of a run directory the PNGs go to (as ``vsc-robot report`` does).
 FIGURES = "figures"
-DEFAULT_CH2_SCENARIO = REPO_ROOT / "scenarios" / "oh1994_ch2_peaking.toml"
+DEFAULT_CH2_SCENARIO = SCENARIO_DIR / "oh1994_ch2_peaking.toml"
 HINGE_MGL = 0.4  # N m at g = 9.81: the hinge model's gravity term (assets/mjcf/hinge.xml)
 
 

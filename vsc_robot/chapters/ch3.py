@@ -47,9 +47,9 @@ import numpy as np
 
 from vsc_robot.errors import DesignError, SimulationDiverged
 from vsc_robot.observer import discretize
-from vsc_robot.scenario import REPO_ROOT, apply_overrides, build_dataclass, check_field, load_raw, parse_value
+from vsc_robot.scenario import SCENARIO_DIR, apply_overrides, build_dataclass, check_field, load_raw, parse_value
 
-DEFAULT_CH3_SCENARIO = REPO_ROOT / "scenarios" / "ch3_sea_tracking.toml"
+DEFAULT_CH3_SCENARIO = SCENARIO_DIR / "ch3_sea_tracking.toml"
 #: Units of :func:`ch3_metrics`' per-eps keys (u is the actuator angle, v = u' its rate).
 METRIC_UNITS = {"ultimate_abs_e1": "rad", "ultimate_rms_e1": "rad", "peak_abs_e1": "rad", "peak_abs_y": "rad",
                 "peak_abs_y_dot": "rad/s", "peak_abs_u": "rad", "peak_abs_v": "rad/s", "peak_abs_e2_hat": "rad/s",
