@@ -103,6 +103,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     ov = overrides_from_args(args)
     s = scenario.load(args.scenario or scenario.DEFAULT_SCENARIO, ov)
+    if getattr(args, "node", None):  # the controller in its own process (vsc_robot.node)
+        from vsc_robot.node.client import cmd_run_node
+
+        return cmd_run_node(args, s, ov, _prepare_out, format_run_summary)
     if args.controller:
         from vsc_robot import testbed
 
@@ -389,7 +393,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", metavar="FILE.py:NAME",
                    help="run your own controller instead of the scenario's estimator + law: NAME(scenario) returns "
                         "it (see docs/user_controller.md); the run goes to runs/<scenario>__controller=NAME")
+    from vsc_robot.node.client import add_run_args as add_node_run_args
+
+    add_node_run_args(p)
     p.set_defaults(func=cmd_run)
+
+    from vsc_robot.node.server import register_cli as register_node
+
+    register_node(sub)
 
     from vsc_robot.sweep import register_cli as register_sweep
 
