@@ -24,6 +24,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from vsc_robot import jit
 from vsc_robot import sensor as sensor_mod
 from vsc_robot.controller import BUS, Composition, CompositionBatch, step_post, step_pre
 from vsc_robot.errors import ControllerError, SimulationDiverged
@@ -202,7 +203,7 @@ def _compiled(kernel, *args):
     compile_for = getattr(kernel, "compile", None)
     if compile_for is None or numba.config.DISABLE_JIT:
         return kernel
-    return compile_for(tuple(numba.typeof(a) for a in args))
+    return jit.compile_kernel(kernel, tuple(numba.typeof(a) for a in args))  # timed; a notice if it takes long
 
 
 def _signal_blocks(c: Composition) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,79 @@
+"""The loop's kernels are compiled once (numba): say so while it happens, and keep its time apart.
+
+The first run after an install, an upgrade or a source edit compiles the loop's kernels (tens of seconds on
+2 cores); later runs load them from numba's cache (``~/.cache/vsc-robot/numba-<digest>``, see
+:mod:`vsc_robot`). :func:`compile_kernel` is the one place the loop compiles: it times every compile in
+:data:`CLOCK`, so a run reports its loop time without the compile, and, when :func:`announce_to` has named a
+stream (the command line does), prints one line there if a compile takes longer than half a second —
+before the silence, not after it.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from dataclasses import dataclass
+from typing import TextIO
+
+#: A compile shorter than this prints nothing (a cache load takes ~10-50 ms).
+NOTICE_AFTER_S = 0.5
+
+
+@dataclass
+class CompileClock:
+    """Seconds this process spent compiling (or loading from the cache) the loop's kernels.
+
+    Attributes:
+        seconds: Total, s.
+        compiled: Kernels compiled or loaded.
+    """
+
+    seconds: float = 0.0
+    compiled: int = 0
+
+
+CLOCK = CompileClock()
+_stream: TextIO | None = None
+_announced = False
+
+
+def announce_to(stream: TextIO | None) -> None:
+    """Print the compile notice on ``stream`` (None: stay silent, the default for library use and workers)."""
+    global _stream
+    _stream = stream
+
+
+def _notice() -> None:
+    global _announced
+    if _stream is None or _announced:
+        return
+    _announced = True
+    where = os.environ.get("NUMBA_CACHE_DIR", "numba's cache")
+    try:
+        print(f"vsc-robot: compiling the loop's kernels (once after an install, an upgrade or a source edit; "
+              f"about 15-40 s on 2 cores); later runs load them from {where}", file=_stream, flush=True)
+    except (OSError, ValueError):  # a closed or broken stream: the notice is a courtesy, never an error
+        pass
+
+
+def compile_kernel(dispatcher, signature: tuple):
+    """``dispatcher.compile(signature)``, timed into :data:`CLOCK`, with the notice if it takes a while.
+
+    Args:
+        dispatcher: A numba dispatcher (an ``@numba.njit`` function).
+        signature: The argument types (``numba.typeof`` of each argument).
+
+    Returns:
+        The compiled entry point (what ``compile`` returns).
+    """
+    timer = threading.Timer(NOTICE_AFTER_S, _notice)
+    timer.daemon = True
+    t0 = time.perf_counter()
+    timer.start()
+    try:
+        return dispatcher.compile(signature)
+    finally:
+        timer.cancel()
+        CLOCK.seconds += time.perf_counter() - t0
+        CLOCK.compiled += 1
