@@ -1,6 +1,11 @@
 """Reproduces the thesis' claims as measured numbers and writes docs/reproduction.md.
 
-Usage: python scripts/reproduce_thesis.py [--out runs/reproduction] [--doc docs/reproduction.md]
+Usage: python scripts/reproduce_thesis.py [--out runs/reproduction] [--doc FILE | --update-docs]
+
+By default it writes everything under ``--out`` (``runs/reproduction/``: the runs and sweeps, about 150 MB,
+and ``reproduction.md`` with its ``figures/``) and leaves the repository's tracked files alone; compare with
+``diff runs/reproduction/reproduction.md docs/reproduction.md``. ``--update-docs`` writes
+``docs/reproduction.md`` and the figures in ``docs/figures/`` instead (what a maintainer commits).
 
 Every row of the table is one claim of Oh (1994) (as restated in the spec), the number this
 testbed measures for it, and whether the claim holds. It only combines the project's own
@@ -321,10 +326,19 @@ def ch3_hardening(out: Path, claim, slope_exponential: float) -> list[str]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("runs/reproduction"))
-    ap.add_argument("--doc", type=Path, default=Path("docs/reproduction.md"))
+    ap.add_argument("--out", type=Path, default=Path("runs/reproduction"),
+                    help="the runs and sweeps (and, without --doc/--update-docs, the document and its figures)")
+    where = ap.add_mutually_exclusive_group()
+    where.add_argument("--doc", type=Path, default=None, help="the document to write (default OUT/reproduction.md)")
+    where.add_argument("--update-docs", action="store_true",
+                       help="write docs/reproduction.md and docs/figures/ (the tracked copies)")
     args = ap.parse_args()
     out: Path = args.out
+    if args.update_docs:
+        args.doc = Path(__file__).resolve().parents[1] / "docs" / "reproduction.md"
+    elif args.doc is None:
+        args.doc = out / "reproduction.md"
+    args.doc.parent.mkdir(parents=True, exist_ok=True)
     rows: list[tuple[str, str, str, bool]] = []
 
     def claim(text: str, measured, ok: bool, source: str) -> None:
