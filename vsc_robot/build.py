@@ -21,12 +21,13 @@ from vsc_robot.estimators.true_velocity import TrueVelocityParams
 from vsc_robot.laws.computed_torque import ComputedTorqueParams
 from vsc_robot.laws.oh1994 import Ch4Design, Oh1994Params
 from vsc_robot.laws.pd_gravity import PdGravityParams
+from vsc_robot.laws.robust_torque import RobustTorqueParams
 from vsc_robot.nominal import NominalModel
 # The nominal model's construction and the design's inputs live one floor down, shared with design and
 # tuning (which build calls), so the imports run one way; re-exported here for the callers of build.
 from vsc_robot.scenario_nominal import design_inputs, nominal_model  # noqa: F401
 from vsc_robot.plant import BatchPlant, Plant
-from vsc_robot.scenario import Scenario, validate_dims
+from vsc_robot.scenario import Scenario, per_joint, validate_dims
 from vsc_robot.simulate import n_control_steps
 
 
@@ -94,6 +95,51 @@ def computed_design(s: Scenario, nominal: NominalModel, path):
     return _DESIGNS[key]
 
 
+_ROBUST_DESIGNS: dict[tuple, object] = {}
+
+
+def robust_design(s: Scenario, nominal: NominalModel, path):
+    """:func:`vsc_robot.design.robust_torque_design`, memoized on what it reads (it is pure)."""
+    from vsc_robot import design as design_mod
+
+    c = s.controller
+    key = (design_inputs(s), s.plant.torque_limit, s.control_dt, s.sensor.delay, s.actuator.time_constant, s.estimator,
+           c.projection_cz, c.projection_cs, c.rt_cz, c.rt_cs, c.rt_integral_gain, c.rt_integral_limit, c.rt_friction_velocity,
+           c.rt_loop_bandwidth, c.rt_margin)
+    if key not in _ROBUST_DESIGNS:
+        if len(_ROBUST_DESIGNS) >= _DESIGNS_MAX:
+            _ROBUST_DESIGNS.pop(next(iter(_ROBUST_DESIGNS)))
+        _ROBUST_DESIGNS[key] = design_mod.robust_torque_design(s, nominal, path)
+    return _ROBUST_DESIGNS[key]
+
+
+def rt_region(s: Scenario, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(c_z, c_s) per joint of the robust_torque law: ``rt_cz`` / ``rt_cs``, else projection_cz / projection_cs."""
+    c = s.controller
+    cz = np.asarray(c.rt_cz, float) if c.rt_cz else np.full(n, c.projection_cz)
+    cs = np.asarray(c.rt_cs, float) if c.rt_cs else np.full(n, c.projection_cs)
+    return cz, cs
+
+
+def robust_torque_params(s: Scenario, nominal: NominalModel, path) -> RobustTorqueParams:
+    """The robust_torque law's parameters: ``rt_gain`` / ``rt_boundary_layer`` where given, else the design."""
+    c, n = s.controller, nominal.n_joints
+    if c.rt_gain and c.rt_boundary_layer:
+        gain, phi = np.asarray(c.rt_gain, float), np.asarray(c.rt_boundary_layer, float)
+    else:
+        d = robust_design(s, nominal, path)
+        gain = np.asarray(c.rt_gain, float) if c.rt_gain else d.gain
+        phi = np.asarray(c.rt_boundary_layer, float) if c.rt_boundary_layer else gain / d.loop_gain
+    nm = s.nominal
+    return RobustTorqueParams(
+        surface_slope=tuple(float(x) for x in c.surface_slope), gain=tuple(float(x) for x in gain),
+        boundary_layer=tuple(float(x) for x in phi), integral_gain=c.rt_integral_gain,
+        integral_limit=c.rt_integral_limit, projection_cz=tuple(rt_region(s, n)[0]),
+        projection_cs=tuple(rt_region(s, n)[1]),
+        coulomb0=per_joint(nm.coulomb_friction, n), viscous0=per_joint(nm.viscous_friction, n),
+        friction_velocity=c.rt_friction_velocity)
+
+
 def scenario_design(s: Scenario, nominal: NominalModel, path) -> Ch4Design:
     """The design numbers: from the scenario where given, else computed (vsc_robot.design)."""
     c = s.controller
@@ -140,6 +186,8 @@ def law_params(s: Scenario, nominal: NominalModel, path) -> tuple[object, Ch4Des
         return tuning.super_twisting_params(s, nominal, path), None
     if c.law == "pd_gravity":
         return PdGravityParams(bandwidth=c.bandwidth, damping_ratio=c.damping_ratio), None
+    if c.law == "robust_torque":
+        return robust_torque_params(s, nominal, path), None
     return ComputedTorqueParams(bandwidth=c.bandwidth, damping_ratio=c.damping_ratio), None
 
 

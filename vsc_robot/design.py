@@ -812,3 +812,273 @@ def design_for_scenario(s, nominal: NominalModel, path: CosinePath,
     return synthesize(model_at, nominal, path, payload_nominal=s.nominal.payload,
                       payload_min=s.nominal.payload_min, payload_max=s.nominal.payload_max,
                       region=scenario_region(s), gamma=gamma, seed=s.seed, options=options)
+
+
+# ----------------------------------------------------------------------------- the robust law in torque space
+
+
+@dataclass(frozen=True)
+class RobustDesign:
+    """A synthesized design of the ``robust_torque`` law (per joint unless stated), and its certificate's numbers.
+
+    Attributes:
+        gain: k_i = (1 + margin) max |Delta_i|, N m.
+        boundary_layer: phi_i = k_i / G_i, rad/s.
+        loop_gain: G_i = w_v H_ii,min, N m s/rad: the slope of the feedback inside the boundary layer.
+        loop_bandwidth: w_v, rad/s (scalar).
+        loop_delay: tau_loop = h / 2 + sensor delay + actuator lag + the estimator's lag, s (scalar).
+        mismatch: max |Delta_i| over the region, N m.
+        mismatch_parts: The bound's terms (``payload``, ``link_mass``, ``armature``, ``friction``,
+            ``coriolis``, ``delay``), each shape (n,), N m; they add up to ``mismatch``.
+        torque_nominal_max: max |H0 qdd_r + C0 qd_r + g0 + f0| over every projected estimate, N m.
+        torque_worst: torque_nominal_max + k: a bound on every torque the law can command, N m.
+        torque_limit: The effort limits, N m (inf where none).
+        error_bound: phi_i / Lambda_i (with the integral: phi_i times the L1 norm of p / (p^2 + Lambda p +
+            k_I)), rad: the boundary-layer bound of the position error (Slotine & Li 1991, sec. 7.2).
+        region: (c_z per joint, c_s per joint, z_lim), the region the bounds hold over (rad, rad/s, rad/s).
+        payload_nominal: The scenario's nominal payload m0, kg.
+        payload_range: (m_min, m_max), kg.
+        payload_best: The nominal payload the synthesis prefers on [m_min, m_max] (least worst-case
+            torque utilization, then least mismatch), kg.
+        conditions: Per condition name, the ratio used / allowed per joint (<= 1 holds).
+        feasible: True if every condition holds on every joint.
+        binding: (joint index, condition name, ratio) of the largest ratio.
+        reasons: One line per violated condition, naming the joint and the missing headroom.
+        n_samples: Samples of the region.
+        seconds: Wall time, s.
+    """
+
+    gain: np.ndarray
+    boundary_layer: np.ndarray
+    loop_gain: np.ndarray
+    loop_bandwidth: float
+    loop_delay: float
+    mismatch: np.ndarray
+    mismatch_parts: dict[str, np.ndarray]
+    torque_nominal_max: np.ndarray
+    torque_worst: np.ndarray
+    torque_limit: np.ndarray
+    error_bound: np.ndarray
+    region: tuple[list, list, float]
+    payload_nominal: float
+    payload_range: tuple[float, float]
+    payload_best: float
+    conditions: dict[str, np.ndarray]
+    feasible: bool
+    binding: tuple[int, str, float]
+    reasons: tuple[str, ...]
+    n_samples: int
+    seconds: float
+
+
+def _per_joint(value, n: int) -> np.ndarray:
+    return np.broadcast_to(np.asarray(value, float), (n,)).astype(float)
+
+
+def loop_delay(s) -> float:
+    """tau_loop, s: the delays a velocity loop sees, summed (the theory's floor on the boundary layer).
+
+    Half a control period (zero-order hold), the sensor's transport delay, the largest actuator lag,
+    and the estimator's low-frequency lag: alpha1 eps / alpha2 for the high-gain observer (its
+    transfer from e2 to e2_hat is alpha2 / (eps^2 p^2 + alpha1 eps p + alpha2)), 2 eps for the others.
+    """
+    e = s.estimator
+    lag = e.alpha1 * e.eps / e.alpha2 if e.kind in ("high_gain", "ehgo") else 2.0 * e.eps
+    if e.kind == "true_velocity":
+        lag = 0.0
+    act = max(_per_joint(s.actuator.time_constant, 1 if not isinstance(s.actuator.time_constant, tuple)
+                         else len(s.actuator.time_constant)))
+    return 0.5 * s.control_dt + s.sensor.delay + float(act) + lag
+
+
+def _l1_error_gain(lam: float, ki: float) -> float:
+    """The L1 norm of the impulse response from s to e1: p / (p^2 + Lambda p + k_I) (1 / Lambda without k_I)."""
+    if ki <= 0.0:
+        return 1.0 / lam
+    t = np.linspace(0.0, 40.0 / min(lam, ki / lam), 20001)
+    disc = lam * lam - 4.0 * ki
+    if disc > 1e-12:
+        r1, r2 = (-lam + math.sqrt(disc)) / 2.0, (-lam - math.sqrt(disc)) / 2.0
+        g = (r1 * np.exp(r1 * t) - r2 * np.exp(r2 * t)) / (r1 - r2)
+    elif disc < -1e-12:
+        a, b = -lam / 2.0, math.sqrt(-disc) / 2.0
+        g = np.exp(a * t) * (np.cos(b * t) + a / b * np.sin(b * t))
+    else:
+        a = -lam / 2.0
+        g = np.exp(a * t) * (1.0 + a * t)
+    return float(np.trapezoid(np.abs(g), t))
+
+
+def _robust_samples(rng, path, n: int, count: int, cz: float, cs: float, zlim: float):
+    """Seeded samples of the region (t, e1p, s, k_I z): half of each coordinate on the box's faces."""
+    t = rng.uniform(0.0, path.t_span, count)
+
+    def box(bound):
+        x = rng.uniform(-bound, bound, (count, n))
+        face = rng.random((count, n)) < 0.5
+        return np.where(face, np.sign(x) * bound, x)
+
+    return t, box(cz), box(cs), box(zlim)
+
+
+def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
+                         payload_range: tuple[float, float] | None = None) -> RobustDesign:
+    """The ``robust_torque`` design of a scenario from what its ``[nominal]`` states (never the plant's values).
+
+    Over the region the loop stays in (the path, |e1| <= c_z, |s| <= c_s, |k_I z| <= z_lim; seeded
+    samples, half on the faces), with the plant's torque RNEA(q, qd_r, qdd_r) + f(qd) linear in its
+    payload, link inertias and rotor inertias, the mismatch with the nominal torque is bounded by
+
+        |Delta_i| <= max_m |(m0 - m) P_i| + sum_j d_j |Y_ij| + da_i |qdd_r,i| + |friction residual_i|
+                     + c_s sum_j |C0_ij(q, qd_r)| + tau_loop |d tau_ff,i / dt|
+
+    P the torque of a unit payload, Y_ij link j's torque at joint i (payload and rotor inertia
+    excluded), d_j the link mass uncertainty, da the rotor-inertia uncertainty, C0(q, qd_r) s =
+    C(q, s) qd_r (Pinocchio's C is symmetric in its two velocity arguments) and the last term the
+    feed-forward's change over the loop's delay. The payload term is exact at the interval's ends
+    (the torque is affine in the payload mass). Then k_i = (1 + rt_margin) max |Delta_i|, G_i =
+    w_v H_ii,min (the smallest H_ii over the region, the payloads and the uncertainties) with w_v =
+    0.5 / tau_loop unless ``rt_loop_bandwidth`` is set, phi_i = k_i / G_i.
+
+    Conditions (ratios <= 1): ``effort_limit`` (torque_worst / limit), ``region_s`` (phi / c_s: the
+    boundary layer inside the region), ``region_e1`` (error bound / c_z).
+
+    Args:
+        s: The scenario.
+        nominal: Its nominal model (nominal payload and rotor inertia).
+        path: Its desired path.
+        n_samples: Region samples.
+        payload_range: (m_min, m_max) to design for, kg (default: the scenario's).
+
+    Returns:
+        The design (``feasible`` False with ``reasons`` when a condition fails; never raises for that).
+    """
+    import pinocchio as pin
+
+    t_start = time.perf_counter()
+    n = nominal.n_joints
+    c, nm = s.controller, s.nominal
+    lo, hi = payload_range if payload_range is not None else (nm.payload_min, nm.payload_max)
+    m0 = float(nm.payload)
+    lam = _per_joint(c.surface_slope, n)
+    ki = float(c.rt_integral_gain)
+    zlim = float(c.rt_integral_limit) if ki > 0 else 0.0
+    cz = np.asarray(c.rt_cz, float) if c.rt_cz else np.full(n, float(c.projection_cz))
+    cs = np.asarray(c.rt_cs, float) if c.rt_cs else np.full(n, float(c.projection_cs))
+    fc0, dfc = _per_joint(nm.coulomb_friction, n), _per_joint(nm.coulomb_friction_uncertainty, n)
+    fv0, dfv = _per_joint(nm.viscous_friction, n), _per_joint(nm.viscous_friction_uncertainty, n)
+    da, dm = _per_joint(nm.armature_uncertainty, n), _per_joint(nm.link_mass_uncertainty, n)
+    a0 = _per_joint(nm.armature, n)
+    vs = float(c.rt_friction_velocity)
+    limit = (np.asarray(s.plant.torque_limit, float) if s.plant.torque_limit else np.full(n, np.inf))
+    tau_loop = loop_delay(s)
+    w_v = float(c.rt_loop_bandwidth) or 0.5 / tau_loop
+
+    rng = np.random.default_rng([s.seed, 22])
+    t, e1p, sv, iz = _robust_samples(rng, path, n, n_samples, cz, cs, zlim)
+    th, thd, thdd = path(t)
+    q = th + e1p
+    qd_r = thd - lam * e1p - iz
+    e2p = sv - lam * e1p - iz
+    qdd_r = thdd - lam * e2p - ki * e1p
+
+    # The models the bound is linear in: links only (payload 0, no rotor inertia), a unit payload.
+    base = nominal_model(s, payload=0.0).model
+    base.armature = np.zeros(n)
+    unit = nominal_model(s, payload=1.0).model
+    unit.armature = np.zeros(n)
+    link_models = []
+    for j in range(1, n + 1):
+        mj = pin.Model(base)
+        for k in range(1, n + 1):
+            if k != j:
+                mj.inertias[k] = pin.Inertia.Zero()
+        link_models.append(mj)
+    nom_m = nominal.model
+    datas = {id(m): m.createData() for m in [base, unit, nom_m, *link_models]}
+
+    def rnea(m, i):
+        return pin.rnea(m, datas[id(m)], q[i], qd_r[i], qdd_r[i])
+
+    tau_nom = np.empty((n_samples, n))
+    pay = np.empty((n_samples, n))
+    ylink = np.zeros((n_samples, n))
+    cor = np.empty((n_samples, n))
+    h_min = np.full(n, np.inf)
+    dnom = datas[id(nom_m)]
+    for i in range(n_samples):
+        tau_nom[i] = rnea(nom_m, i)
+        pay[i] = rnea(unit, i) - rnea(base, i)
+        for j, mj in enumerate(link_models):
+            ylink[i] += dm[j] * np.abs(rnea(mj, i))
+        cmat = pin.computeCoriolisMatrix(nom_m, dnom, q[i], qd_r[i])
+        cor[i] = np.abs(cmat) @ cs
+        # The smallest H_ii the plant can have here: links (1 - d) lighter, lightest payload, rotor a0 - da.
+        hd = np.diag(pin.crba(nom_m, dnom, q[i]))
+        dh = np.diag(pin.crba(unit, datas[id(unit)], q[i])) - np.diag(pin.crba(base, datas[id(base)], q[i]))
+        links = hd - a0 - m0 * dh
+        h_min = np.minimum(h_min, links * (1.0 - dm) + lo * dh + np.maximum(a0 - da, 0.0))
+    f0 = fv0 * thd + fc0 * np.tanh(thd / vs)
+    tau_ff = tau_nom + f0
+
+    # Friction residual f0 - f(qd) + F_v s (module docstring of vsc_robot.laws.robust_torque).
+    visc = fv0 * np.abs(lam * e1p + iz) + dfv * np.abs(qd_r)
+    th_tanh = fc0 * np.tanh(thd / vs)
+    known = np.abs(qd_r) > cs  # qd = qd_r + s has the sign of qd_r
+    coul = np.where(known, np.abs(th_tanh - fc0 * np.sign(qd_r)) + dfc, np.abs(th_tanh) + fc0 + dfc)
+    arm = da * np.abs(qdd_r)
+
+    # The feed-forward's rate along the path (e = 0), by central differences on a fine grid.
+    tg = np.linspace(0.0, path.t_span, 2001)
+    g_th, g_thd, g_thdd = path(tg)
+    dff = np.array([pin.rnea(nom_m, dnom, g_th[i], g_thd[i], g_thdd[i]) for i in range(len(tg))])
+    dff += fv0 * g_thd + fc0 * np.tanh(g_thd / vs)
+    rate = np.abs(np.gradient(dff, tg, axis=0)).max(axis=0)
+    delay_term = tau_loop * rate
+
+    h_min_plant = h_min
+
+    def bound_for(m_nom: float):
+        p_term = np.maximum(np.abs((m_nom - lo) * pay), np.abs((m_nom - hi) * pay)).max(axis=0)
+        tau_nom_m = tau_ff + (m_nom - m0) * pay
+        parts = {"payload": p_term, "link_mass": ylink.max(axis=0), "armature": arm.max(axis=0),
+                 "friction": (visc + coul).max(axis=0), "coriolis": cor.max(axis=0), "delay": delay_term}
+        return parts, np.abs(tau_nom_m).max(axis=0)
+
+    parts, tau_nom_max = bound_for(m0)
+    mismatch = sum(parts.values())
+    gain = (1.0 + c.rt_margin) * mismatch
+    loop_gain = w_v * np.maximum(h_min_plant, 1e-9)
+    phi = gain / loop_gain
+    torque_worst = tau_nom_max + gain
+    err = phi * np.array([_l1_error_gain(float(l), ki) for l in lam])
+
+    # The synthesis' nominal payload: least worst-case torque utilization over a grid of the interval.
+    best, best_key = m0, None
+    for m_try in np.linspace(lo, hi, 11):
+        p_try, nmax = bound_for(float(m_try))
+        util = ((nmax + (1.0 + c.rt_margin) * sum(p_try.values())) / limit).max()
+        key = (round(float(util), 6), float(sum(p_try.values()).sum()))
+        if best_key is None or key < best_key:
+            best, best_key = float(m_try), key
+
+    conditions = {"effort_limit": torque_worst / limit, "region_s": phi / cs, "region_e1": err / cz}
+    cz_list, cs_list = [float(x) for x in cz], [float(x) for x in cs]
+    reasons = []
+    for j in range(n):
+        if torque_worst[j] > limit[j]:
+            reasons.append(f"joint {j + 1}: worst-case torque {torque_worst[j]:.1f} N m exceeds its effort limit "
+                           f"{limit[j]:g} N m by {torque_worst[j] - limit[j]:.1f} N m (nominal {tau_nom_max[j]:.1f} "
+                           f"+ robust gain {gain[j]:.1f} N m)")
+        if phi[j] > cs[j]:
+            reasons.append(f"joint {j + 1}: boundary layer phi = {phi[j]:.3g} rad/s exceeds the region's c_s = {cs[j]:g} "
+                           f"rad/s (robust gain {gain[j]:.2f} N m over loop gain {loop_gain[j]:.3g} N m s/rad)")
+        if err[j] > cz[j]:
+            reasons.append(f"joint {j + 1}: error bound {err[j]:.3g} rad exceeds the region's c_z = {cz[j]:g} rad")
+    worst = max(((j, name, float(r[j])) for name, r in conditions.items() for j in range(n)), key=lambda x: x[2])
+    return RobustDesign(gain=gain, boundary_layer=phi, loop_gain=loop_gain, loop_bandwidth=w_v, loop_delay=tau_loop,
+                        mismatch=mismatch, mismatch_parts=parts, torque_nominal_max=tau_nom_max,
+                        torque_worst=torque_worst, torque_limit=limit, error_bound=err, region=(cz_list, cs_list, zlim),
+                        payload_nominal=m0, payload_range=(float(lo), float(hi)), payload_best=best,
+                        conditions=conditions, feasible=not reasons, binding=worst, reasons=tuple(reasons),
+                        n_samples=n_samples, seconds=time.perf_counter() - t_start)

@@ -51,6 +51,9 @@ def error_time_constant(s: Scenario, law: str | None) -> float | None:
     c = s.controller
     if law in ("oh1994", "super_twisting"):
         return 1.0 / min(c.surface_slope)
+    if law == "robust_torque":  # on s = 0: e1'' + Lambda e1' + k_I e1 = 0, slowest root
+        lam, ki = min(c.surface_slope), c.rt_integral_gain
+        return 1.0 / (lam if ki <= 0 else (lam - math.sqrt(max(lam * lam - 4 * ki, 0.0))) / 2.0)
     if law in ("pd_gravity", "computed_torque"):
         z, w = c.damping_ratio, c.bandwidth
         return 1.0 / (w * (z - math.sqrt(z * z - 1.0)) if z >= 1.0 else w * z)
@@ -83,7 +86,7 @@ def ultimate_start(s: Scenario, law: str | None, reaching: float | None = None) 
     tau = error_time_constant(s, law)
     if tau is None:
         return s.sim.duration / 2, "last half of the run (no error time constant known for this controller)"
-    sliding = law in ("oh1994", "super_twisting")
+    sliding = law in ("oh1994", "super_twisting", "robust_torque")
     # A measured reaching time beyond the allowance means the sigma threshold is below this run's sliding
     # band (e.g. a slow observer's), not a slow reaching: the design reaches from Omega_r within the allowance.
     t_r = min(REACHING_ALLOWANCE, REACHING_ALLOWANCE if reaching is None else reaching) if sliding else 0.0

@@ -117,6 +117,8 @@ def forest_all_terms_views(nominals: list[NominalModel]):
         for j in range(1, nom.model.njoints):
             forest.inertias[first + j - 1] = nom.model.inertias[j]
             forest.jointPlacements[first + j - 1] = nom.model.jointPlacements[j]
+    # appendModel does not carry the rotor inertias (model.armature) over either.
+    forest.armature = np.concatenate([np.asarray(n.model.armature, float) for n in nominals])
     forest.gravity = nominals[0].model.gravity
     if any(not np.array_equal(n.model.gravity.linear, forest.gravity.linear) for n in nominals):
         raise ValueError("forest_all_terms_views: the nominal models differ in gravity")

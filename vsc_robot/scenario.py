@@ -99,11 +99,29 @@ class NominalSpec:
         payload: Nominal payload mass, kg (within [payload_min, payload_max]).
         payload_min: Smallest payload the design must cover, kg.
         payload_max: Largest payload the design must cover, kg.
+        armature: Rotor inertia per joint the nominal model includes (a datasheet's J_rotor N^2), kg m^2
+            (>= 0): one value or one per joint; 0 (the default) = none, the thesis' nominal model.
+        armature_uncertainty: Absolute bound on |plant armature - nominal armature|, kg m^2 (>= 0).
+        coulomb_friction: Nominal Coulomb friction per joint, N m (>= 0), compensated by the laws that
+            say so (``robust_torque``); 0 = none.
+        coulomb_friction_uncertainty: Absolute bound on |plant Coulomb - nominal|, N m (>= 0).
+        viscous_friction: Nominal viscous friction per joint, N m s/rad (>= 0); 0 = none.
+        viscous_friction_uncertainty: Absolute bound on |plant viscous - nominal|, N m s/rad (>= 0).
+        link_mass_uncertainty: Bound on |plant link mass error| per joint, a fraction in [0, 1).
+        Only the designs that read the bounds (``robust_torque``, ``vsc-robot certify``) use them; the
+        defaults (all 0) keep every scenario as it was.
     """
 
     payload: float = 0.6
     payload_min: float = 0.0
     payload_max: float = 1.2
+    armature: float | Vec = 0.0                      # kg m^2
+    armature_uncertainty: float | Vec = 0.0          # kg m^2
+    coulomb_friction: float | Vec = 0.0              # N m
+    coulomb_friction_uncertainty: float | Vec = 0.0  # N m
+    viscous_friction: float | Vec = 0.0              # N m s/rad
+    viscous_friction_uncertainty: float | Vec = 0.0  # N m s/rad
+    link_mass_uncertainty: float | Vec = 0.0         # fraction
 
 
 @dataclass(frozen=True)
@@ -216,7 +234,22 @@ class ControllerSpec:
         design_domain: Configurations N is bounded over when computed: ``"limits"`` (all, within the
             joint ranges) or ``"region"`` (theta_d(t) + e1 with e in Omega_r: less conservative).
         design_margin: Relative safety margin on computed N, rho, k_s and saturation levels (>= 0).
+        rt_gain: robust_torque: robust torque k_i per joint, N m (> 0); empty = the design
+            (:func:`vsc_robot.design.robust_torque_design`: (1 + rt_margin) times the bound on the torque
+            mismatch over the region).
+        rt_boundary_layer: robust_torque: phi_i per joint, rad/s (> 0); empty = the design (k_i / G_i,
+            G_i the loop's gain rule).
+        rt_integral_gain: robust_torque: k_I of s = e2 + Lambda e1 + k_I z, 1/s^2 (>= 0; 0 = no integral).
+        rt_integral_limit: robust_torque: bound on |k_I z|, rad/s (>= 0).
+        rt_friction_velocity: robust_torque: v_s of the smooth Coulomb term tanh(theta_d' / v_s), rad/s (> 0).
+        rt_loop_bandwidth: robust_torque: the gain rule's velocity-loop bandwidth w_v, rad/s (>= 0; 0 = the
+            rule w_v = 0.5 / tau_loop from the loop's delays, see the design).
+        rt_margin: robust_torque: relative margin of k over the mismatch bound (> 0).
+        rt_cz: robust_torque: per-joint bound c_z,i of the projected e1 (and of the design's region), rad
+            (> 0); empty = projection_cz for every joint.
+        rt_cs: robust_torque: per-joint bound c_s,i of the projected s, rad/s (> 0); empty = projection_cs.
     """
+
 
     law: str = "oh1994"
     bandwidth: float = 20.0
@@ -245,6 +278,15 @@ class ControllerSpec:
     gamma: Vec = ()
     design_domain: str = "limits"
     design_margin: float = 0.05
+    rt_gain: Vec = ()
+    rt_boundary_layer: Vec = ()
+    rt_integral_gain: float = 0.0
+    rt_integral_limit: float = 0.0
+    rt_friction_velocity: float = 0.02
+    rt_loop_bandwidth: float = 0.0
+    rt_margin: float = 0.25
+    rt_cz: Vec = ()
+    rt_cs: Vec = ()
 
 
 @dataclass(frozen=True)
@@ -350,7 +392,7 @@ class Scenario:
 #: The part kinds a scenario may choose (each module's registry holds the same names).
 PATH_KINDS = ("cosine", "quintic", "spline")
 ESTIMATOR_KINDS = ("high_gain", "finite_difference", "levant", "eso", "kalman", "true_velocity")
-LAW_KINDS = ("oh1994", "super_twisting", "pd_gravity", "computed_torque")
+LAW_KINDS = ("oh1994", "super_twisting", "pd_gravity", "computed_torque", "robust_torque")
 
 #: Fields that moved: old dotted name -> new one (a file or --set that uses the old name is told where it went).
 MOVED = {"controller.eps": "estimator.eps", "controller.alpha1": "estimator.alpha1",
@@ -498,6 +540,14 @@ def validate(s: Scenario) -> Scenario:
            n.payload_max)
     check_field(n.payload_min <= n.payload <= n.payload_max, "nominal.payload",
            f"in [{n.payload_min}, {n.payload_max}] kg", n.payload)
+    for name, unit in (("armature", "kg m^2"), ("armature_uncertainty", "kg m^2"), ("coulomb_friction", "N m"),
+                       ("coulomb_friction_uncertainty", "N m"), ("viscous_friction", "N m s/rad"),
+                       ("viscous_friction_uncertainty", "N m s/rad")):
+        value = getattr(n, name)
+        check_field(all(x >= 0 for x in _values(value)), f"nominal.{name}", f">= 0 {unit}, one value or one per joint",
+                    _shown(value))
+    check_field(all(0 <= x < 1 for x in _values(n.link_mass_uncertainty)), "nominal.link_mass_uncertainty",
+                "in [0, 1) (a fraction), one value or one per joint", _shown(n.link_mass_uncertainty))
     pa = s.path
     check_field(pa.kind in PATH_KINDS, "path.kind", " or ".join(repr(k) for k in PATH_KINDS), pa.kind)
     if pa.kind == "cosine":
@@ -559,6 +609,20 @@ def validate(s: Scenario) -> Scenario:
     check_field(c.design_domain in ("limits", "region"), "controller.design_domain", "'limits' or 'region'",
            c.design_domain)
     check_field(c.design_margin >= 0, "controller.design_margin", ">= 0", c.design_margin)
+    check_field(all(x > 0 for x in c.rt_gain), "controller.rt_gain", "> 0 N m per joint (empty: the design)",
+                list(c.rt_gain))
+    check_field(all(x > 0 for x in c.rt_boundary_layer), "controller.rt_boundary_layer",
+                "> 0 rad/s per joint (empty: the design)", list(c.rt_boundary_layer))
+    check_field(c.rt_integral_gain >= 0, "controller.rt_integral_gain", ">= 0 1/s^2", c.rt_integral_gain)
+    check_field(c.rt_integral_limit >= 0, "controller.rt_integral_limit", ">= 0 rad/s", c.rt_integral_limit)
+    check_field(c.rt_friction_velocity > 0, "controller.rt_friction_velocity", "> 0 rad/s", c.rt_friction_velocity)
+    check_field(c.rt_loop_bandwidth >= 0, "controller.rt_loop_bandwidth", ">= 0 rad/s (0 = the rule)",
+                c.rt_loop_bandwidth)
+    check_field(c.rt_margin > 0, "controller.rt_margin", "> 0", c.rt_margin)
+    check_field(all(x > 0 for x in c.rt_cz), "controller.rt_cz", "> 0 rad per joint (empty: projection_cz)",
+                list(c.rt_cz))
+    check_field(all(x > 0 for x in c.rt_cs), "controller.rt_cs", "> 0 rad/s per joint (empty: projection_cs)",
+                list(c.rt_cs))
     i = s.initial
     if isinstance(i.e_hat0, str):
         check_field(i.e_hat0 in ("zero", "matched"), "initial.e_hat0", "'zero', 'matched' or a list of 2n numbers",
@@ -598,7 +662,9 @@ def per_joint(value: float | Vec, n_joints: int) -> Vec:
 
 # Fields given as one value for every joint or a list of one per joint.
 ONE_OR_PER_JOINT = ("plant.joint_damping", "plant.coulomb_friction", "plant.armature", "plant.link_mass_error",
-                    "actuator.time_constant", "actuator.slew_limit")
+                    "actuator.time_constant", "actuator.slew_limit", "nominal.armature", "nominal.armature_uncertainty",
+                    "nominal.coulomb_friction", "nominal.coulomb_friction_uncertainty", "nominal.viscous_friction",
+                    "nominal.viscous_friction_uncertainty", "nominal.link_mass_uncertainty")
 
 
 def validate_dims(s: Scenario, n_joints: int) -> None:
@@ -626,7 +692,8 @@ def validate_dims(s: Scenario, n_joints: int) -> None:
         "controller.sat_b_max": c.sat_b_max, "controller.gamma": c.gamma, "plant.torque_limit": s.plant.torque_limit,
         "sensor.bias": s.sensor.bias, "estimator.levant_L": s.estimator.levant_L,
         "estimator.kalman_accel_std": s.estimator.kalman_accel_std, "controller.st_k1": c.st_k1,
-        "controller.st_k2": c.st_k2,
+        "controller.st_k2": c.st_k2, "controller.rt_gain": c.rt_gain,
+        "controller.rt_boundary_layer": c.rt_boundary_layer, "controller.rt_cz": c.rt_cz, "controller.rt_cs": c.rt_cs,
     }
     for where, vals in list(per_joint.items()) + [(k, v) for k, v in optional.items() if v]:
         check_field(len(vals) == n_joints, where, f"a list of {n_joints} values (one per joint)", list(vals))

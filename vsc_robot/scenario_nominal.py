@@ -6,21 +6,32 @@ all need them, so that those modules import one way (build -> design, tuning -> 
 
 from __future__ import annotations
 
+import numpy as np
+
 from vsc_robot import models
 from vsc_robot.nominal import NominalModel
-from vsc_robot.scenario import Scenario
+from vsc_robot.scenario import Scenario, per_joint
 
 
 def nominal_model(s: Scenario, payload: float | None = None) -> NominalModel:
     """Pinocchio model of the scenario's arm with ``payload`` (default: the nominal payload).
 
     The nominal side never carries the plant's damping, friction, armature, link mass errors or
-    actuator lag: they are unmodelled (tests/test_realism.py checks that it stays unaware).
+    actuator lag (tests/test_realism.py checks that it stays unaware); it has what ``[nominal]``
+    states: the nominal rotor inertia ``nominal.armature`` (Pinocchio ``model.armature``, added to
+    the diagonal of H0; 0 by default).
     """
     p = s.plant
     xml = models.compose(p.model, s.nominal.payload if payload is None else payload, inertia=p.inertia,
                          gravity=p.gravity, physics_dt=p.physics_dt)
-    return NominalModel(xml, gravity=p.gravity)
+    nom = NominalModel(xml, gravity=p.gravity)
+    if any(_values(s.nominal.armature)):
+        nom.model.armature = np.asarray(per_joint(s.nominal.armature, nom.n_joints), float)
+    return nom
+
+
+def _values(value) -> tuple:
+    return value if isinstance(value, tuple) else (value,)
 
 
 def design_inputs(s: Scenario) -> tuple:

@@ -13,6 +13,8 @@ kind                 law
 ``super_twisting``   second-order sliding mode (Levant) on the same surface, nominal compensation
 ``pd_gravity``       PD on the estimated errors + nominal gravity
 ``computed_torque``  H0 (theta_d'' - Kd e2_hat - Kp e1_hat) + C0 qd_hat + g0
+``robust_torque``    Slotine & Li's robust law in torque space, boundary layer, bounded integral,
+                     nominal friction on the desired velocity, projected estimates
 ===================  ====================================================================
 
 See :mod:`vsc_robot.estimators` for the numba caching caveat when editing a part.
@@ -26,13 +28,13 @@ from typing import ClassVar
 import numba
 import numpy as np
 
-from vsc_robot.laws import computed_torque, oh1994, pd_gravity, super_twisting
+from vsc_robot.laws import computed_torque, oh1994, pd_gravity, robust_torque, super_twisting
 from vsc_robot.parts import Part
 
-KINDS = ("oh1994", "super_twisting", "pd_gravity", "computed_torque")
-OH1994, SUPER_TWISTING, PD_GRAVITY, COMPUTED_TORQUE = range(len(KINDS))
+KINDS = ("oh1994", "super_twisting", "pd_gravity", "computed_torque", "robust_torque")
+OH1994, SUPER_TWISTING, PD_GRAVITY, COMPUTED_TORQUE, ROBUST_TORQUE = range(len(KINDS))
 MODULES = {"oh1994": oh1994, "super_twisting": super_twisting, "pd_gravity": pd_gravity,
-           "computed_torque": computed_torque}
+           "computed_torque": computed_torque, "robust_torque": robust_torque}
 
 
 @dataclass
@@ -64,6 +66,8 @@ def evaluation_point(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval
         pd_gravity.evaluation_point(st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
     elif kind == COMPUTED_TORQUE:
         computed_torque.evaluation_point(st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
+    elif kind == ROBUST_TORQUE:
+        robust_torque.evaluation_point(st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -79,3 +83,6 @@ def command(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat
     elif kind == COMPUTED_TORQUE:
         computed_torque.command(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau,
                                 d_model)
+    elif kind == ROBUST_TORQUE:
+        robust_torque.command(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau,
+                              d_model)
