@@ -163,6 +163,13 @@ class ZmqClient:
             raise ChannelClosed("the node is not connected (a send would block)")
         self.sock.send(record, zmq.NOBLOCK)
 
+    def send_nowait(self, record: bytes) -> None:
+        """Sends if the connection is up, else drops the record (the last BYE to a node that is gone)."""
+        try:
+            self.sock.send(record, self._zmq.NOBLOCK)
+        except self._zmq.Again:
+            pass
+
     def recv(self, timeout_s: float) -> bytes | None:
         zmq = self._zmq
         end = time.monotonic() + max(timeout_s, 0.0)

@@ -327,7 +327,7 @@ class NodeController:
             return
         self.closed = True
         try:
-            self.channel.send(P.pack_bye(self.k, status))
+            getattr(self.channel, "send_nowait", self.channel.send)(P.pack_bye(self.k, status))
         except (channel_mod.ChannelClosed, OSError):
             pass
         if self.scheme in ("tcp", "ipc"):
