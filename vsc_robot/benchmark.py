@@ -1,37 +1,81 @@
-"""The benchmark: every velocity estimator against every law, under the same conditions, in one table.
+"""The benchmark: every velocity estimator against every law, under the same conditions, two protocols.
 
-A benchmark file is a scenario (the arm, path, payload range, horizon, metric window) with a
+A benchmark file is a scenario (the arm, path, payload range, horizon, steady-state window) with a
 ``[benchmark]`` table::
 
     [benchmark]
-    estimators = ["high_gain", "finite_difference", "levant", "eso", "kalman", "true_velocity"]
+    estimators = ["high_gain", "high_gain_no_d", "ehgo", "finite_difference", "levant", "eso", "kalman",
+                  "true_velocity"]
     laws = ["oh1994", "oh1994_sat", "super_twisting", "pd_gravity", "computed_torque"]
-    tuning = { "sensor.noise_std" = 0.0, "sensor.quantization" = 0.0 }   # + the nominal payload
+    tuning = { "sensor.noise_std" = 0.0 }    # + a clean sensor and the nominal payload
+    seeds = 5                                # reported seeds per cell (0 .. seeds-1)
+    tuning_seeds = 2                         # the tuned protocol's selection seeds (1000, 1001, ...)
+    budget = 6                               # candidates per estimator family and condition (tuned)
+    tuned_bandwidth = [50.0, 1600.0]         # rad/s: the tuned protocol's common search range
+    tuned_laws = ["oh1994"]
     [benchmark.conditions]
     clean = {}
     noise = { "sensor.noise_std" = 1e-4 }
-    ...
 
-``laws`` are law labels: a ``controller.law`` kind, or ``oh1994_sat`` for the thesis' law with the
-continuous switching (boundary layer ``controller.mu``). Each condition is a set of dotted
-overrides of the base scenario.
+``estimators`` are estimator labels: an ``estimator.kind``, or ``high_gain_no_d`` (the thesis'
+observer without its model input d). ``laws`` are law labels: a ``controller.law`` kind, or
+``oh1994_sat`` (the thesis' law with the continuous switching, boundary layer ``controller.mu``).
 
-**Fair tuning.** Every estimator and law gets its parameters by the stated rules of
-:mod:`vsc_robot.tuning` on the *tuning condition* -- the base scenario with a clean sensor, the
-nominal payload and the ``tuning`` overrides -- once per (estimator, law) pair; the parameters are
-then written into every run of that pair as explicit scenario fields (frozen), whatever the judged
-condition. No method is tuned on a condition it is judged on. The one exception is stated: the
-Kalman filter's measurement variance R is the judged sensor's (noise_std^2 + quantization^2 / 12),
-as a Kalman filter is designed from the encoder's datasheet; its process noise is tuned and frozen.
+**Two questions, two protocols.**
 
-The matrix (estimator x law x condition) runs through the sweep machinery (parallel, lockstep
-batches, resume, Dask). Outputs in ``OUT/<name>/``: ``benchmark.csv`` (one row per run, every
-metric), ``benchmark.md`` (rows estimator x law, columns conditions; each cell the late-window max
-tracking error, peak torque and torque variation, or ``failed: reason``; the tuned parameters),
-``benchmark_heatmap.png`` and ``benchmark.rrd`` (the best run of each estimator per condition,
-overlaid; those runs are simulated again for it, deterministically), beside the sweep's own
-``summary.csv`` and ``runs/`` (each run's ``metrics.json`` and ``scenario.json``: the benchmark
-keeps metrics only). Everything goes to ``OUT/benchmarks/<name>/``.
+- ``frozen`` -- "each method as its stated rule sets it": every part's parameters come from the rules
+  of :mod:`vsc_robot.tuning` on the *tuning condition* (the base scenario with a clean sensor, no
+  delay, the nominal payload and the ``tuning`` overrides), once per (estimator, law) pair, and are
+  written into every run of the pair as explicit scenario fields -- the Kalman filter's measurement
+  variance R included (the tuning condition's sensor: R = 0 plus the filter's own floor). No part is
+  re-chosen for a judged condition; only the discretization follows the judged control period.
+- ``tuned`` -- "each method at its best": each estimator family's principal parameter is searched per
+  judged condition over the same budget of candidates for every family, on one common bandwidth grid
+  w (``budget`` points, geometric over ``tuned_bandwidth``), selected by the mean steady-state error
+  on the tuning seeds, and reported on the held-out seeds (the frozen protocol's). The families'
+  parameter at bandwidth w (:func:`family_overrides`): high-gain observers eps = sqrt(alpha2) / w
+  (with and without d), the extended high-gain observer eps = 1 / w (all poles at -1/eps), the ESO
+  w0 = w, the finite difference f_c = w / (2 pi), Levant's L = L_rule (w / w_rule)^2 (the
+  differentiator's homogeneity: L scaled by k^2 runs it k times faster; w_rule = sqrt(alpha2) / eps;
+  its filtering order is fixed: the module has the first-order differentiator only), the Kalman
+  filter's noise ratio through R = (max_i sigma_a,i / w^2)^2 (the steady-state bandwidth of the
+  constant-velocity filter is sqrt(sigma_a / sigma_r)). The other parts keep their frozen rules.
+
+**The same start for everyone.** Every run's estimator starts from its first measurement
+(``estimator.init = "first_measurement"``: e1_hat(0) = q_meas(0) - theta_d(0), e2_hat(0) = 0).
+
+**The steady-state table is free of the start-up transient** (:data:`STEADY_RULE`): the steady runs
+start on the path (e1(0) = a seed-drawn jitter of ``jitter`` rad rms, e2(0) = 0), so there is no
+initial error to decay; what settles is the parts' internal states (extended states, integrators,
+filters) onto the mismatch they estimate, a transient the law's error dynamics damp with its slowest
+time constant tau_c (:func:`vsc_robot.metrics.error_time_constant`). The window must start at least
+:data:`STEADY_DECAY` tau_c after the start (e^-6 = 0.25 %, below the tables' two-digit resolution);
+a file whose window starts earlier is refused. As a measured check, the output counts the cells whose
+window maximum falls in the window's first 1 %.
+
+**The transient, separately** (``transient`` table): the same pairs from an unknown initial velocity
+(joint 1 at ``transient_velocity`` rad/s, the estimate at 0) and from the thesis' position offset
+(joint 1 ``transient_offset`` rad off the path, the estimate from the first measurement), on the
+first condition: peak torque and peak error over ``transient_duration`` s. (A mid-run disturbance is
+not in the simulator's plumbing.)
+
+**Statistics.** Every cell is over ``seeds`` seeds (the sensor's noise and the initial jitter are
+drawn from them): the mean and a 95 % Student-t interval, mean +- t(0.975, n-1) s / sqrt(n); the
+text reads differences inside the intervals as ties (:func:`ties`).
+
+**Users' controllers** (``--controller``) are rows "user + FILE:NAME" with the same start and seeds;
+the asymmetry is stated in the table: a user's controller is made from the *judged* condition's
+designer view (:func:`vsc_robot.testbed.designer_view`: the nominal payload, no unmodelled
+imperfections, but the judged control period and sensor datasheet), where the frozen built-in parts
+know only the tuning condition (and the control period).
+
+The runs go through the sweep machinery (parallel, lockstep batches, resume, Dask) into
+``OUT/benchmarks/<name>/``: ``benchmark.csv`` (one row per run: protocol, table, seed, bandwidth and
+every metric, with its parameters), ``benchmark.md`` (both protocols' steady-state and transient
+tables with intervals, the chattering table, the selections, the noise gains, the ties),
+``benchmark_heatmap.png``, ``benchmark_pareto.png`` (per family, noise gain against steady error
+across the search grid) and ``benchmark.rrd`` (the best frozen run of each estimator per condition,
+simulated again), beside the sweep's ``summary.csv`` and ``runs/``.
 """
 
 from __future__ import annotations
@@ -40,7 +84,9 @@ import csv
 import dataclasses
 import json
 import math
+import os
 import re
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,32 +97,60 @@ import numpy as np
 from vsc_robot.errors import ScenarioError
 from vsc_robot.scenario import ESTIMATOR_KINDS, LAW_KINDS, Scenario, apply_overrides, from_dict, load_raw
 
-BENCHMARK_KEYS = ("estimators", "laws", "conditions", "tuning", "name", "parallel", "batch")
+BENCHMARK_KEYS = ("estimators", "laws", "conditions", "tuning", "name", "parallel", "batch", "seeds",
+                  "tuning_seeds", "budget", "tuned_bandwidth", "tuned_laws", "jitter", "transient_duration",
+                  "transient_velocity", "transient_offset")
 #: Law labels: a law kind, or the thesis' law with the continuous switching.
 LAW_LABELS = {**{k: {"controller.law": k} for k in LAW_KINDS},
               "oh1994": {"controller.law": "oh1994", "controller.switching": "sgn"},
               "oh1994_sat": {"controller.law": "oh1994", "controller.switching": "sat"}}
+#: Estimator labels: a kind, or the thesis' observer without its model input.
+ESTIMATOR_LABELS = {**{k: {"estimator.kind": k} for k in ESTIMATOR_KINDS},
+                    "high_gain_no_d": {"estimator.kind": "high_gain", "estimator.model_input": False}}
 #: The estimator column of a user's controller (it replaces estimator + law; the law column holds its label).
 USER = "user"
-#: Per-joint metrics the table reports (max over joints), with their short names and units.
+PROTOCOLS = ("frozen", "tuned")
+#: Seeds of the tuned protocol's selection runs: tuning_seeds of them from here (the reported seeds start at 0).
+TUNING_SEED0 = 1000
+#: The steady-state window starts at least this many error time constants after the start (e^-6 = 0.25 %).
+STEADY_DECAY = 6.0
+STEADY_RULE = ("runs start on the path (e1(0) = the seed's jitter, e2(0) = 0) with every estimate from the "
+               "first measurement; the window starts >= 6 error time constants of the law (tau_c = 1/min m for "
+               "the sliding laws, the slowest closed-loop pole for PD and computed torque) after the start, so "
+               "what the parts' internal states leave of a start-up transient is below e^-6 = 0.25 % of it")
+#: The estimators without a tunable parameter (their tuned rows are their frozen rows).
+UNTUNABLE = ("true_velocity",)
+#: The white-noise gain's test signal: sigma (rad) and length (samples) of the open-loop noise run.
+NOISE_GAIN_STD = 1e-4
+NOISE_GAIN_STEPS = 6000
+#: Per-joint metrics the tables report (max over joints), with their short names and units.
 CELL_METRICS = (("tracking_error_max", "e", "rad"), ("peak_torque", "tau", "N m"),
-                ("torque_total_variation_per_s", "TV", "N m/s"))
+                ("torque_hf_rms", "hf", "N m"), ("torque_total_variation_per_s", "TV", "N m/s"))
 
 
 @dataclass(frozen=True)
 class BenchmarkSpec:
-    """A validated ``[benchmark]`` table.
+    """A validated ``[benchmark]`` table (see the module docstring for each key).
 
     Attributes:
-        estimators: Estimator kinds, in table order.
+        estimators: Estimator labels (keys of :data:`ESTIMATOR_LABELS`), in table order.
         laws: Law labels (keys of :data:`LAW_LABELS`), in table order.
         conditions: (name, overrides) per judged condition, in column order.
         tuning: Overrides (besides a clean sensor and the nominal payload) of the tuning condition.
         name: Output directory name ("" = the scenario's name).
         parallel: Worker processes (0 = one per core).
         batch: Runs per lockstep batch.
-        controllers: Users' controllers, (label, ``FILE.py:NAME`` spec with an absolute path), each a row
-            "user + label" beside the built-in pairs (``vsc-robot benchmark --controller``).
+        controllers: Users' controllers, (label, ``FILE.py:NAME`` spec with an absolute path).
+        seeds: Reported seeds per cell (>= 2; 0 .. seeds-1).
+        tuning_seeds: The tuned protocol's selection seeds (>= 1).
+        budget: Candidates per estimator family and condition in the tuned protocol (>= 1; 0 = no tuned
+            protocol).
+        tuned_bandwidth: (w_lo, w_hi), rad/s: the tuned protocol's common grid.
+        tuned_laws: The laws the tuned protocol searches the estimators with.
+        jitter: Initial position jitter per joint, rad rms (seed-drawn).
+        transient_duration: Length of the transient runs, s.
+        transient_velocity: Joint 1's unknown initial velocity error, rad/s.
+        transient_offset: Joint 1's initial position offset (the thesis' start), rad.
     """
 
     estimators: tuple[str, ...]
@@ -87,11 +161,48 @@ class BenchmarkSpec:
     parallel: int = 0
     batch: int = 8
     controllers: tuple[tuple[str, str], ...] = ()
+    seeds: int = 5
+    tuning_seeds: int = 2
+    budget: int = 6
+    tuned_bandwidth: tuple[float, float] = (50.0, 1600.0)
+    tuned_laws: tuple[str, ...] = ("oh1994",)
+    jitter: float = 1e-6
+    transient_duration: float = 2.0
+    transient_velocity: float = 1.0
+    transient_offset: float = 0.2
 
     def pairs(self) -> list[tuple[str, str]]:
         """The table's rows: (estimator, law) for every built-in pair, then ("user", label) per user's controller."""
         return [(e, law) for e in self.estimators for law in self.laws] + [(USER, label) for label, _ in
                                                                             self.controllers]
+
+    def grid(self) -> list[float]:
+        """The tuned protocol's bandwidth candidates w, rad/s (``budget`` of them, geometric)."""
+        lo, hi = self.tuned_bandwidth
+        if self.budget <= 1:
+            return [math.sqrt(lo * hi)][:self.budget]
+        return [float(x) for x in np.geomspace(lo, hi, self.budget)]
+
+    def tuned_pairs(self) -> list[tuple[str, str]]:
+        """(estimator, law) the tuned protocol searches (tunable estimators x ``tuned_laws``)."""
+        if not self.budget:
+            return []
+        return [(e, law) for e in self.estimators if e not in UNTUNABLE for law in self.tuned_laws]
+
+
+def _int(table: dict, key: str, default: int, lo: int, hi: int) -> int:
+    v = table.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise ScenarioError(f"benchmark.{key}: must be an integer in [{lo}, {hi}], got {v!r}")
+    return v
+
+
+def _float(table: dict, key: str, default: float, lo: float, strict: bool = False) -> float:
+    v = table.get(key, default)
+    ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) and (v > lo if strict else v >= lo)
+    if not ok:
+        raise ScenarioError(f"benchmark.{key}: must be a number {'>' if strict else '>='} {lo:g}, got {v!r}")
+    return float(v)
 
 
 def parse_spec(table: Any) -> BenchmarkSpec:
@@ -101,14 +212,18 @@ def parse_spec(table: Any) -> BenchmarkSpec:
     unknown = sorted(set(table) - set(BENCHMARK_KEYS))
     if unknown:
         raise ScenarioError(f"benchmark.{unknown[0]}: unknown key (allowed: {', '.join(BENCHMARK_KEYS)})")
-    est = table.get("estimators", list(ESTIMATOR_KINDS))
-    if not isinstance(est, list) or not est or any(e not in ESTIMATOR_KINDS for e in est) or len(set(est)) != len(est):
-        raise ScenarioError(f"benchmark.estimators: must be a list of distinct kinds from {', '.join(ESTIMATOR_KINDS)} "
-                            f"(got {est!r})")
+    est = table.get("estimators", list(ESTIMATOR_LABELS))
+    if not isinstance(est, list) or not est or any(e not in ESTIMATOR_LABELS for e in est) or len(set(est)) != len(est):
+        raise ScenarioError(f"benchmark.estimators: must be a list of distinct labels from "
+                            f"{', '.join(ESTIMATOR_LABELS)} (got {est!r})")
     laws = table.get("laws", ["oh1994", "oh1994_sat", "super_twisting", "pd_gravity", "computed_torque"])
     if not isinstance(laws, list) or not laws or any(x not in LAW_LABELS for x in laws) or len(set(laws)) != len(laws):
         raise ScenarioError(f"benchmark.laws: must be a list of distinct labels from {', '.join(LAW_LABELS)} "
                             f"(got {laws!r})")
+    tlaws = table.get("tuned_laws", ["oh1994"] if "oh1994" in laws else laws[:1])
+    if not isinstance(tlaws, list) or any(x not in laws for x in tlaws) or len(set(tlaws)) != len(tlaws):
+        raise ScenarioError(f"benchmark.tuned_laws: must be a list of distinct labels from benchmark.laws "
+                            f"(got {tlaws!r})")
     conds = table.get("conditions")
     if not isinstance(conds, dict) or not conds:
         raise ScenarioError("benchmark.conditions: must be a table of NAME = { dotted.field = value, ... } "
@@ -131,10 +246,29 @@ def parse_spec(table: Any) -> BenchmarkSpec:
     parallel = table.get("parallel", 0)
     if isinstance(parallel, bool) or not isinstance(parallel, int) or parallel < 0:
         raise ScenarioError(f"benchmark.parallel: must be an integer >= 0 (0 = one per core), got {parallel!r}")
-    batch = table.get("batch", 8)
-    if isinstance(batch, bool) or not isinstance(batch, int) or not 1 <= batch <= 256:
-        raise ScenarioError(f"benchmark.batch: must be an integer in [1, 256], got {batch!r}")
-    return BenchmarkSpec(tuple(est), tuple(laws), tuple(conditions), tuning, name, parallel, batch)
+    bw = table.get("tuned_bandwidth", [50.0, 1600.0])
+    if (not isinstance(bw, list) or len(bw) != 2 or any(isinstance(x, bool) or not isinstance(x, (int, float))
+                                                         for x in bw) or not 0 < bw[0] <= bw[1] < math.inf):
+        raise ScenarioError(f"benchmark.tuned_bandwidth: must be [w_lo, w_hi] rad/s with 0 < w_lo <= w_hi, got {bw!r}")
+    return BenchmarkSpec(tuple(est), tuple(laws), tuple(conditions), tuning, name, parallel,
+                         _int(table, "batch", 8, 1, 256), seeds=_int(table, "seeds", 5, 2, 1000),
+                         tuning_seeds=_int(table, "tuning_seeds", 2, 1, 100), budget=_int(table, "budget", 6, 0, 64),
+                         tuned_bandwidth=(float(bw[0]), float(bw[1])), tuned_laws=tuple(tlaws),
+                         jitter=_float(table, "jitter", 1e-6, 0.0),
+                         transient_duration=_float(table, "transient_duration", 2.0, 0.0, strict=True),
+                         transient_velocity=_float(table, "transient_velocity", 1.0, 0.0),
+                         transient_offset=_float(table, "transient_offset", 0.2, 0.0))
+
+
+#: What ``--quick`` changes: a first look in under a minute (two conditions, 3 seeds, a 3-point search).
+QUICK = {"seeds": 3, "tuning_seeds": 1, "budget": 3, "conditions": 2}
+
+
+def quick(spec: BenchmarkSpec) -> BenchmarkSpec:
+    """The ``--quick`` form of a spec: the first :data:`QUICK` conditions, fewer seeds, a smaller search."""
+    return dataclasses.replace(spec, seeds=QUICK["seeds"], tuning_seeds=QUICK["tuning_seeds"],
+                               budget=min(spec.budget, QUICK["budget"]),
+                               conditions=spec.conditions[:QUICK["conditions"]])
 
 
 def _flatten(table: dict, prefix: str = "") -> dict:
@@ -149,21 +283,22 @@ def _flatten(table: dict, prefix: str = "") -> dict:
     return out
 
 
-# --------------------------------------------------------------------------- fair tuning
+# --------------------------------------------------------------------------- the frozen rules
 
 
 def tuning_scenario(raw: dict, spec: BenchmarkSpec, estimator: str, law: str) -> Scenario:
     """The tuning condition of one pair: the base with a clean sensor, the nominal payload, ``spec.tuning``."""
     base = from_dict(raw)
     ov = {"sensor.noise_std": 0.0, "sensor.quantization": 0.0, "sensor.delay": 0.0, "plant.payload":
-          base.nominal.payload, **spec.tuning, "estimator.kind": estimator, **LAW_LABELS[law]}
+          base.nominal.payload, **spec.tuning, **ESTIMATOR_LABELS[estimator], **LAW_LABELS[law]}
     return from_dict(apply_overrides(raw, ov))
 
 
-def tuned_parameters(raw: dict, spec: BenchmarkSpec, estimator: str, law: str) -> dict:
+def frozen_parameters(raw: dict, spec: BenchmarkSpec, estimator: str, law: str) -> dict:
     """The pair's parameters by the stated rules on its tuning condition, as explicit scenario fields.
 
-    Only fields the rules set are returned (a field the base scenario gives stays the base's).
+    Only fields the rules set are returned (a field the base scenario gives stays the base's); the
+    Kalman filter's measurement variance is the tuning condition's sensor's.
     """
     from vsc_robot import build as build_mod
     from vsc_robot.paths import from_spec
@@ -181,44 +316,211 @@ def tuned_parameters(raw: dict, spec: BenchmarkSpec, estimator: str, law: str) -
         out["controller.st_k1"] = [float(x) for x in lparams.k1]
         out["controller.st_k2"] = [float(x) for x in lparams.k2]
     ep = build_mod.estimator_params(s, nominal, path, design)
-    if estimator == "finite_difference":
+    n = len(s.controller.surface_slope)
+    kind = s.estimator.kind
+    if kind == "finite_difference":
         out["estimator.cutoff_hz"] = float(ep.cutoff_hz)
-    elif estimator == "eso":
+    elif kind == "eso":
         out["estimator.eso_bandwidth"] = float(ep.bandwidth)
-    elif estimator == "levant":
-        out["estimator.levant_L"] = [float(x) for x in np.broadcast_to(np.asarray(ep.L, float), (len(s.controller.surface_slope),))]
-    elif estimator == "kalman":
-        out["estimator.kalman_accel_std"] = [float(x) for x in np.broadcast_to(np.asarray(ep.accel_std, float),
-                                                                              (len(s.controller.surface_slope),))]
+    elif kind == "levant":
+        out["estimator.levant_L"] = [float(x) for x in np.broadcast_to(np.asarray(ep.L, float), (n,))]
+    elif kind == "kalman":
+        out["estimator.kalman_accel_std"] = [float(x) for x in np.broadcast_to(np.asarray(ep.accel_std, float), (n,))]
+        out["estimator.kalman_meas_var"] = float(ep.meas_var)  # the tuning condition's sensor, frozen
+    elif kind == "ehgo":
+        out["estimator.ehgo_sigma_max"] = [float(x) for x in np.broadcast_to(np.asarray(ep.sigma_max, float), (n,))]
     return out
+
+
+#: The name the earlier benchmark and its callers used.
+tuned_parameters = frozen_parameters
+
+
+def family_overrides(estimator: str, w: float, frozen: dict, base: Scenario) -> dict:
+    """The tuned protocol's candidate: the family's principal parameter at bandwidth ``w`` (rad/s).
+
+    See the module docstring for each family's map; the pair's other parameters stay frozen.
+    """
+    e = base.estimator
+    kind = ESTIMATOR_LABELS[estimator]["estimator.kind"]
+    if kind == "high_gain":
+        return {"estimator.eps": math.sqrt(e.alpha2) / w}
+    if kind == "ehgo":
+        return {"estimator.eps": 1.0 / w}
+    if kind == "eso":
+        return {"estimator.eso_bandwidth": w}
+    if kind == "finite_difference":
+        return {"estimator.cutoff_hz": w / (2.0 * math.pi)}
+    if kind == "levant":
+        w_rule = math.sqrt(e.alpha2) / e.eps
+        return {"estimator.levant_L": [x * (w / w_rule) ** 2 for x in frozen["estimator.levant_L"]]}
+    if kind == "kalman":
+        return {"estimator.kalman_meas_var": (max(frozen["estimator.kalman_accel_std"]) / (w * w)) ** 2}
+    raise ValueError(f"family_overrides: {estimator} has no tunable parameter")
 
 
 # --------------------------------------------------------------------------- the matrix
 
 
-def plan(raw: dict, spec: BenchmarkSpec) -> tuple[list, dict]:
-    """The benchmark's runs (sweep PlannedRun's) and the tuned parameters per pair."""
+def start_overrides(spec: BenchmarkSpec, seed: int, n: int, table: str = "steady", kind: str = "") -> dict:
+    """The same start for every run: the seed, the first-measurement estimate, the initial error.
+
+    ``table`` "steady": on the path up to the seed's jitter; "transient": ``kind`` "velocity" (joint 1 at
+    ``transient_velocity`` rad/s) or "offset" (joint 1 ``transient_offset`` rad off the path).
+    """
+    rng = np.random.default_rng([int(seed), 20261221])
+    e0 = np.zeros(2 * n)
+    e0[0::2] = rng.normal(0.0, spec.jitter, n) if spec.jitter else 0.0
+    ov: dict[str, Any] = {"seed": int(seed), "estimator.init": "first_measurement", "initial.e_hat0": "zero"}
+    if table == "transient":
+        if kind == "velocity":
+            e0[1] += spec.transient_velocity
+        else:
+            e0[0] += spec.transient_offset
+        ov.update({"sim.duration": spec.transient_duration, "sim.window": [0.0, spec.transient_duration],
+                   "sim.ultimate_start": 0.0})
+    ov["initial.e0"] = [float(x) for x in e0]
+    return ov
+
+
+TRANSIENT_KINDS = ("velocity", "offset")
+
+
+def check_steady_window(raw: dict, spec: BenchmarkSpec) -> tuple[float, float]:
+    """(window start, the rule's earliest start) over the file's laws; raises if the window starts too early."""
+    from vsc_robot.metrics import error_time_constant
+
+    need = 0.0
+    for law in spec.laws:
+        s = from_dict(apply_overrides(raw, LAW_LABELS[law]))
+        tau = error_time_constant(s, s.controller.law) or 0.0
+        need = max(need, STEADY_DECAY * tau)
+    a = from_dict(raw).window[0]
+    if a < need - 1e-12:
+        raise ScenarioError(f"sim.window: starts at {a:g} s; the steady-state rule needs >= {need:g} s "
+                            f"({STEADY_DECAY:g} error time constants of the slowest law)")
+    return a, need
+
+
+def _run_name(point: dict) -> str:
+    w = f"__w{point['bandwidth']:.4g}" if point.get("bandwidth") not in (None, "") else ""
+    cond = point["condition"] + (f"_{point['kind']}" if point.get("kind") else "")
+    name = f"{point['protocol']}__{point['table']}__{point['estimator']}__{point['law']}__{cond}{w}__s{point['seed']}"
+    return re.sub(r"[^A-Za-z0-9_.=,+\-]", "_", name)
+
+
+FIELDS = ("protocol", "table", "estimator", "law", "condition", "kind", "seed", "bandwidth")
+
+
+def _planned(raw: dict, point: dict, overrides: dict, controller: str | None = None):
     from vsc_robot.sweep import PlannedRun
 
-    tuned = {(e, law): tuned_parameters(raw, spec, e, law) for e in spec.estimators for law in spec.laws}
+    try:
+        s = from_dict(apply_overrides(raw, overrides))
+    except ScenarioError as exc:
+        raise ScenarioError(f"{exc} [benchmark {point['protocol']} {point['condition']}, {point['estimator']} + "
+                            f"{point['law']}]") from None
+    full = {f: point.get(f, "") for f in FIELDS}
+    return PlannedRun(_run_name(full), full, s, controller)
+
+
+def plan(raw: dict, spec: BenchmarkSpec) -> tuple[list, dict]:
+    """Stage 1: the frozen protocol's steady and transient runs, the tuned protocol's search; the frozen parameters.
+
+    Returns:
+        (runs, frozen) with frozen[(estimator, law)] the pair's explicit parameters.
+    """
+    check_steady_window(raw, spec)
+    n = len(from_dict(raw).controller.surface_slope)
+    frozen = {(e, law): frozen_parameters(raw, spec, e, law) for e in spec.estimators for law in spec.laws}
     runs = []
+    first = spec.conditions[0]
     for e in spec.estimators:
         for law in spec.laws:
+            parts = {**ESTIMATOR_LABELS[e], **LAW_LABELS[law], **frozen[e, law]}
             for cond, ov in spec.conditions:
-                point = {"estimator": e, "law": law, "condition": cond}
-                try:
-                    s = from_dict(apply_overrides(raw, {**ov, **tuned[e, law], "estimator.kind": e, **LAW_LABELS[law]}))
-                except ScenarioError as exc:
-                    raise ScenarioError(f"{exc} [benchmark condition {cond}, {e} + {law}]") from None
-                runs.append(PlannedRun(f"{e}__{law}__{cond}", point, s))
+                for seed in range(spec.seeds):
+                    runs.append(_planned(raw, {"protocol": "frozen", "table": "steady", "estimator": e, "law": law,
+                                               "condition": cond, "seed": seed},
+                                         {**ov, **parts, **start_overrides(spec, seed, n)}))
+            for kind in TRANSIENT_KINDS:
+                for seed in range(spec.seeds):
+                    runs.append(_planned(raw, {"protocol": "frozen", "table": "transient", "estimator": e, "law": law,
+                                               "condition": first[0], "kind": kind, "seed": seed},
+                                         {**first[1], **parts, **start_overrides(spec, seed, n, "transient", kind)}))
+    base = from_dict(raw)
+    for e, law in spec.tuned_pairs():
+        parts = {**ESTIMATOR_LABELS[e], **LAW_LABELS[law], **frozen[e, law]}
+        for cond, ov in spec.conditions:
+            for w in spec.grid():
+                for k in range(spec.tuning_seeds):
+                    seed = TUNING_SEED0 + k
+                    runs.append(_planned(raw, {"protocol": "tuned", "table": "search", "estimator": e, "law": law,
+                                               "condition": cond, "seed": seed, "bandwidth": w},
+                                         {**ov, **parts, **family_overrides(e, w, frozen[e, law], base),
+                                          **start_overrides(spec, seed, n)}))
     for label, ctrl in spec.controllers:
         for cond, ov in spec.conditions:
-            # The user's controller is made for, and run on, the judged scenario: like the built-in parts, it
-            # knows the control period and the sensor's datasheet; what it reads of them is its designer's call.
-            s = from_dict(apply_overrides(raw, ov))
-            name = re.sub(r"[^A-Za-z0-9_.=,+\-]", "_", f"{USER}__{label}__{cond}")
-            runs.append(PlannedRun(name, {"estimator": USER, "law": label, "condition": cond}, s, ctrl))
-    return runs, tuned
+            for seed in range(spec.seeds):
+                runs.append(_planned(raw, {"protocol": "frozen", "table": "steady", "estimator": USER, "law": label,
+                                           "condition": cond, "seed": seed},
+                                     {**ov, **start_overrides(spec, seed, n)}, ctrl))
+        for kind in TRANSIENT_KINDS:
+            for seed in range(spec.seeds):
+                runs.append(_planned(raw, {"protocol": "frozen", "table": "transient", "estimator": USER, "law": label,
+                                           "condition": first[0], "kind": kind, "seed": seed},
+                                     {**first[1], **start_overrides(spec, seed, n, "transient", kind)}, ctrl))
+    return runs, frozen
+
+
+def row_error(row: dict | None) -> float | None:
+    """A run's steady-state error: the window's max |e1| over joints, rad (None for a failed run)."""
+    return _max_metric(row, "tracking_error_max") if row and row.get("status") == "ok" else None
+
+
+def select(spec: BenchmarkSpec, rows: list[dict]) -> dict:
+    """The tuned protocol's choice per (estimator, law, condition): the candidate w (rad/s) with the smallest mean
+    steady error over the tuning seeds (candidates with a failed run are out), or None if every one failed."""
+    by: dict[tuple, dict[float, list]] = {}
+    for r in rows:
+        if r.get("table") == "search":
+            by.setdefault((r["estimator"], r["law"], r["condition"]), {}).setdefault(float(r["bandwidth"]), []).append(
+                row_error(r))
+    out = {}
+    for key, cands in by.items():
+        ok = {w: float(np.mean(v)) for w, v in cands.items() if v and all(x is not None for x in v)}
+        out[key] = min(ok, key=lambda w: (ok[w], w)) if ok else None
+    return out
+
+
+def plan_tuned(raw: dict, spec: BenchmarkSpec, frozen: dict, chosen: dict) -> list:
+    """Stage 2: the tuned protocol's held-out runs (steady, every condition) and transient runs (first condition's
+    choice), at each family's selected bandwidth."""
+    n = len(from_dict(raw).controller.surface_slope)
+    base = from_dict(raw)
+    first = spec.conditions[0]
+    runs = []
+    for e, law in spec.tuned_pairs():
+        parts = {**ESTIMATOR_LABELS[e], **LAW_LABELS[law], **frozen[e, law]}
+        for cond, ov in spec.conditions:
+            w = chosen.get((e, law, cond))
+            if w is None:
+                continue
+            for seed in range(spec.seeds):
+                runs.append(_planned(raw, {"protocol": "tuned", "table": "steady", "estimator": e, "law": law,
+                                           "condition": cond, "seed": seed, "bandwidth": w},
+                                     {**ov, **parts, **family_overrides(e, w, frozen[e, law], base),
+                                      **start_overrides(spec, seed, n)}))
+        w = chosen.get((e, law, first[0]))
+        if w is None:
+            continue
+        for kind in TRANSIENT_KINDS:
+            for seed in range(spec.seeds):
+                runs.append(_planned(raw, {"protocol": "tuned", "table": "transient", "estimator": e, "law": law,
+                                           "condition": first[0], "kind": kind, "seed": seed, "bandwidth": w},
+                                     {**first[1], **parts, **family_overrides(e, w, frozen[e, law], base),
+                                      **start_overrides(spec, seed, n, "transient", kind)}))
+    return runs
 
 
 def user_controllers(specs: list[str], raw: dict, spec: BenchmarkSpec) -> tuple[tuple[str, str], ...]:
@@ -238,187 +540,504 @@ def user_controllers(specs: list[str], raw: dict, spec: BenchmarkSpec) -> tuple[
     return tuple(out)
 
 
+# --------------------------------------------------------------------------- statistics
+
+
+def interval(values: list[float]) -> tuple[float, float, int]:
+    """(mean, half-width of the 95 % Student-t interval, n) of ``values`` (half-width 0 for n < 2)."""
+    from scipy.stats import t as student_t
+
+    v = np.asarray(values, float)
+    if v.size == 0:
+        return math.nan, math.nan, 0
+    if v.size < 2:
+        return float(v.mean()), 0.0, 1
+    return float(v.mean()), float(student_t.ppf(0.975, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size)), int(v.size)
+
+
+def cell_stats(rows: list[dict], metric: str = "tracking_error_max") -> dict:
+    """(protocol, table, estimator, law, condition, kind) -> (mean, half-width, n, failed runs) of the metric
+    (max over joints) over the seeds."""
+    groups: dict[tuple, list] = {}
+    for r in rows:
+        if r.get("table") == "search":
+            continue
+        key = (r["protocol"], r["table"], r["estimator"], r["law"], r["condition"], r.get("kind") or "")
+        groups.setdefault(key, []).append(r)
+    out = {}
+    for key, rs in groups.items():
+        vals = [_max_metric(r, metric) for r in rs if r.get("status") == "ok"]
+        vals = [v for v in vals if v is not None]
+        m, hw, n = interval(vals)
+        out[key] = (m, hw, n, sum(r.get("status") != "ok" for r in rs))
+    return out
+
+
+def ties(stats: dict, protocol: str, law: str, condition: str, estimators) -> tuple[str | None, list[str]]:
+    """The best estimator (smallest mean steady error) for the law and condition, and those tied with it: whose 95 %
+    interval overlaps the best's."""
+    cells = {e: stats.get((protocol, "steady", e, law, condition, "")) for e in estimators}
+    cells = {e: c for e, c in cells.items() if c and c[2] and not c[3]}
+    if not cells:
+        return None, []
+    best = min(cells, key=lambda e: cells[e][0])
+    m0, h0 = cells[best][:2]
+    return best, [e for e, (m, h, _, _) in cells.items() if e != best and m - h <= m0 + h0]
+
+
+def fmt_ci(mean: float, hw: float, scale: float = 1.0) -> str:
+    """``mean ± half-width`` (two significant digits each), scaled (e.g. 1e3: rad -> mrad)."""
+    if mean is None or not math.isfinite(mean):
+        return "–"
+    m, h = mean * scale, hw * scale
+    return f"{m:.2g} ± {h:.1g}" if h > 0 else f"{m:.2g} ± 0"
+
+
+def parse_ci(text: str) -> tuple[float, float]:
+    """The inverse of :func:`fmt_ci` (for the README's test): (mean, half-width)."""
+    m, h = (float(x) for x in text.split("±"))
+    return m, h
+
+
+# --------------------------------------------------------------------------- the noise gains
+
+
+def noise_gain(s: Scenario) -> float:
+    """The estimator's white-noise velocity gain, 1/s: RMS(e2_hat) / sigma on an open-loop run of white noise.
+
+    The estimator of scenario ``s`` (its parameters and control period) reads q_meas = theta_d +
+    n_k, n_k ~ N(0, :data:`NOISE_GAIN_STD`^2), with the model input held at 0, for
+    :data:`NOISE_GAIN_STEPS` samples; the gain is the RMS of its velocity estimate over the second
+    half, over sigma, max over joints. A linear estimator's gain does not depend on sigma; Levant's
+    nonlinear differentiator's is measured at this sigma. The high-gain observer's grows like
+    eps^(-3/2) at a fixed sample period (its velocity estimate's noise variance ~ sigma^2 h / eps^3).
+    """
+    from vsc_robot import build as build_mod
+    from vsc_robot import estimators
+    from vsc_robot.paths import from_spec
+
+    if s.estimator.kind == "true_velocity":
+        return 0.0
+    nominal = build_mod.nominal_model(s)
+    path = from_spec(s.path)
+    _, design = build_mod.law_params(s, nominal, path)
+    n = len(s.controller.surface_slope)
+    part = estimators.make(s.estimator.kind, build_mod.estimator_params(s, nominal, path, design), n, s.control_dt)
+    part.reset(np.zeros(n), np.zeros(n))
+    noise = np.random.default_rng(12345).normal(0.0, NOISE_GAIN_STD, (NOISE_GAIN_STEPS, n))
+    z = np.zeros(n)
+    e1, e2 = np.zeros(n), np.zeros(n)
+    out = np.empty((NOISE_GAIN_STEPS, n))
+    for k in range(NOISE_GAIN_STEPS):
+        estimators.update(part.code, k, part.st, part.mat, noise[k], z, z, z, z, e1, e2)
+        out[k] = e2
+    late = out[NOISE_GAIN_STEPS // 2:]
+    return float(np.sqrt((late ** 2).mean(axis=0)).max() / NOISE_GAIN_STD)
+
+
+def noise_gains(runs: list, spec: BenchmarkSpec) -> dict:
+    """(estimator, law, bandwidth or "frozen") -> white-noise gain, 1/s, on the first condition's scenarios."""
+    first = spec.conditions[0][0]
+    out = {}
+    for p in runs:
+        pt = p.point
+        if pt["condition"] != first or pt["estimator"] == USER or pt["table"] == "transient":
+            continue
+        key = (pt["estimator"], pt["law"], "frozen" if pt["table"] == "steady" and pt["protocol"] == "frozen"
+               else pt["bandwidth"])
+        if key not in out and (key[2] == "frozen" or pt["table"] == "search"):
+            out[key] = noise_gain(p.scenario)
+    return out
+
+
+# --------------------------------------------------------------------------- the benchmark
+
+
 def benchmark(path: str | Path, *, out_root: str | Path = "runs", overrides: dict | None = None,
               parallel: int | None = None, executor: str = "local", scheduler: str | None = None,
               batch: int | None = None, progress: bool = True, record: bool = True,
-              controllers: list[str] | None = None) -> dict:
-    """Runs a benchmark file and writes its table, heat map and recording (see the module docstring).
+              controllers: list[str] | None = None, quick_form: bool = False) -> dict:
+    """Runs a benchmark file and writes its tables and figures (see the module docstring).
 
     Args:
         path: Benchmark file or name in ``scenarios/``.
-        out_root: Output root; the benchmark goes to ``out_root/benchmarks/<name>/``.
+        out_root: Output root; the benchmark goes to ``out_root/benchmarks/<name>/`` (``<name>_quick`` with
+            ``quick_form``).
         overrides: Dotted overrides of the base scenario (``--set``), applied before tuning.
         parallel, executor, scheduler, batch, progress: As for :func:`vsc_robot.sweep.sweep`.
-        record: Write the overlay ``benchmark.rrd`` (the runs' own recordings are never written).
-        controllers: Users' controllers, ``FILE.py:NAME`` each (:func:`vsc_robot.testbed.load_controller`):
-            one more row per controller, "user + FILE:NAME", under every condition.
+        record: Write the overlay ``benchmark.rrd``; False removes an earlier run's (it would show other runs).
+        controllers: Users' controllers, ``FILE.py:NAME`` each (:func:`vsc_robot.testbed.load_controller`).
+        quick_form: The ``--quick`` form (:func:`quick`).
 
     Returns:
-        A summary: name, directory, run counts, wall time, run-steps simulated, and the cost per
-        run-step against a bare ``mj_step`` on the same model measured in this process.
+        A summary: name, directory, run counts, the time of every phase, run-steps simulated, the cost
+        per run-step against a bare ``mj_step`` on the same model measured in this process, and what
+        happened to the recording.
     """
     from vsc_robot import outputs
     from vsc_robot.build import plant_xml
     from vsc_robot.plant import bare_step_cost_us
-    from vsc_robot.sweep import SWEEPS_DIR, run_planned  # noqa: F401  (SWEEPS_DIR: where sweeps go, not here)
+    from vsc_robot.sweep import run_planned
 
     t0 = time.perf_counter()
+    phases: dict[str, float] = {}
     raw = load_raw(path)
     spec = parse_spec(raw.pop("benchmark", None))
+    if quick_form:
+        spec = quick(spec)
     raw.pop("sweep", None)
     raw = apply_overrides(raw, overrides or {})
     base = from_dict(raw)  # the base must be valid on its own
     if controllers:
         spec = dataclasses.replace(spec, controllers=user_controllers(controllers, raw, spec))
-    runs, tuned = plan(raw, spec)
-    name = spec.name or base.name
-    result = run_planned(runs, Path(out_root) / "benchmarks" / name, name=name,
-                         fields=("estimator", "law", "condition"), keep="metrics", record=False,
-                         parallel=spec.parallel if parallel is None else parallel, executor=executor,
-                         scheduler=scheduler, batch=spec.batch if batch is None else batch, progress=progress,
-                         sweep_json={"benchmark": str(path), "overrides": overrides or {},
-                                     "controllers": [c for _, c in spec.controllers]})
+    runs, frozen = plan(raw, spec)
+    name = (spec.name or base.name) + ("_quick" if quick_form else "")
+    phases["plan (frozen rules, run list)"] = time.perf_counter() - t0
+    common = dict(fields=FIELDS, keep="metrics", record=False,
+                  parallel=spec.parallel if parallel is None else parallel, executor=executor, scheduler=scheduler,
+                  batch=spec.batch if batch is None else batch, progress=progress,
+                  sweep_json={"benchmark": str(path), "overrides": overrides or {}, "quick": quick_form,
+                              "controllers": [c for _, c in spec.controllers]})
+    directory = Path(out_root) / "benchmarks" / name
+    t = time.perf_counter()
+    stage1 = run_planned(runs, directory, name=name, **common)
+    phases[f"stage 1: frozen protocol + tuned search ({len(runs)} runs)"] = time.perf_counter() - t
+    t = time.perf_counter()
+    chosen = select(spec, stage1.rows)
+    tuned_runs = plan_tuned(raw, spec, frozen, chosen)
+    result = run_planned(runs + tuned_runs, directory, name=name, **common) if tuned_runs else stage1
+    phases[f"stage 2: tuned protocol, held-out seeds ({len(tuned_runs)} runs)"] = time.perf_counter() - t
     out = result.directory
-    wall = time.perf_counter() - t0
+    executed = stage1.n_executed + (result.n_executed if tuned_runs else 0)
+    t = time.perf_counter()
+    gains = noise_gains(runs, spec)
+    phases["noise gains (open-loop estimator runs)"] = time.perf_counter() - t
+    t = time.perf_counter()
+    rows = result.rows
+    params = {r.name: (r.point, r.scenario) for r in runs + tuned_runs}
     with outputs.atomic_file(out / "benchmark.csv") as tmp:
-        write_csv(tmp, result.rows, tuned)
+        write_csv(tmp, rows, frozen, params)
     with outputs.atomic_file(out / "benchmark.md") as tmp:
-        tmp.write_text(format_markdown(spec, result.rows, tuned, name))
+        tmp.write_text(format_markdown(spec, rows, frozen, chosen, gains, name, base))
+    phases["tables (benchmark.csv, benchmark.md)"] = time.perf_counter() - t
+    t = time.perf_counter()
     with outputs.atomic_file(out / "benchmark_heatmap.png") as tmp:
-        heatmap(tmp, spec, result.rows, name)
+        heatmap(tmp, spec, rows, name)
+    with outputs.atomic_file(out / "benchmark_pareto.png") as tmp:
+        pareto(tmp, spec, rows, gains, name)
+    phases["figures (heat map, Pareto fronts)"] = time.perf_counter() - t
+    t = time.perf_counter()
+    rrd = out / "benchmark.rrd"
     if record:
-        with outputs.atomic_file(out / "benchmark.rrd") as tmp:
-            write_overlay(tmp, spec, result.rows, {r.name: r for r in runs}, name)
+        with outputs.atomic_file(rrd) as tmp:
+            write_overlay(tmp, spec, rows, {r.name: r for r in runs}, name)
+        recording = "wrote benchmark.rrd"
+        phases["recording (best runs simulated again)"] = time.perf_counter() - t
+    elif rrd.exists():
+        try:
+            os.remove(rrd)
+        except OSError as exc:
+            raise outputs.OutputError(f"{rrd}: cannot remove the earlier recording ({exc.strerror})") from None
+        recording = "removed the earlier benchmark.rrd (--no-recording: it showed an earlier run's best runs)"
+    else:
+        recording = "no recording (--no-recording)"
+    wall = time.perf_counter() - t0
+    t = time.perf_counter()
     bare = bare_step_cost_us(plant_xml(base), n_steps=20000)
-    steps = result.n_steps
-    summary = {"name": name, "directory": str(out), "runs": len(runs), "executed": result.n_executed,
-               "reused": result.n_skipped, "failed": result.n_failed, "wall_time_s": wall, "run_steps": steps,
+    phases["bare mj_step baseline"] = time.perf_counter() - t
+    steps = stage1.n_steps + (result.n_steps if tuned_runs else 0)  # simulated by this call
+    summary = {"name": name, "directory": str(out), "runs": len(rows), "executed": executed,
+               "reused": len(rows) - executed - result.n_failed, "failed": result.n_failed, "wall_time_s": wall,
+               "phases_s": phases, "run_steps": steps, "recording": recording,
                "us_per_run_step": wall / steps * 1e6 if steps else None, "bare_mj_step_us": bare,
-               "ratio_to_bare": (wall / steps * 1e6) / bare if steps else None}
+               "ratio_to_bare": (wall / steps * 1e6) / bare if steps else None, "quick": quick_form,
+               "seeds": spec.seeds, "protocols": list(PROTOCOLS)}
     with outputs.atomic_file(out / "benchmark.json") as tmp:
-        tmp.write_text(json.dumps({**summary, "tuned": {f"{e} + {law}": p for (e, law), p in tuned.items()}},
-                                  indent=2))
+        tmp.write_text(json.dumps({**summary, "frozen": {f"{e} + {law}": p for (e, law), p in frozen.items()},
+                                   "tuned_bandwidth": {" + ".join(k): w for k, w in chosen.items()}}, indent=2))
     return summary
 
 
-def _max_metric(row: dict, metric: str) -> float | None:
+def _max_metric(row: dict | None, metric: str) -> float | None:
+    if not row:
+        return None
     vals = [float(v) for k, v in row.items() if k.startswith(metric + "_") and k[len(metric) + 1:].isdigit()
             and v not in ("", None)]
     return max(vals) if vals else None
 
 
-def write_csv(path: Path, rows: list[dict], tuned: dict) -> None:
-    """benchmark.csv: the sweep rows (every metric) plus each run's tuned parameters as JSON."""
+def _estimator_fields(s: Scenario) -> dict:
+    e = s.estimator
+    kind = e.kind
+    keep = {"high_gain": ("eps", "model_input"), "ehgo": ("eps", "ehgo_alpha", "ehgo_sigma_max", "model_input"),
+            "eso": ("eso_bandwidth",), "finite_difference": ("cutoff_hz",), "levant": ("levant_L",),
+            "kalman": ("kalman_accel_std", "kalman_meas_var")}.get(kind, ())
+    return {f"estimator.{k}": (list(getattr(e, k)) if isinstance(getattr(e, k), tuple) else getattr(e, k))
+            for k in keep}
+
+
+def write_csv(path: Path, rows: list[dict], frozen: dict, params: dict | None = None) -> None:
+    """benchmark.csv: one row per run -- protocol, table, seed, bandwidth, every metric -- and its estimator's
+    parameters as JSON (the run's own scenario fields)."""
     cols = list(dict.fromkeys(k for r in rows for k in r))
     with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=[*cols, "tuned_parameters"], restval="")
+        w = csv.DictWriter(f, fieldnames=[*cols, "parameters"], restval="")
         w.writeheader()
         for r in rows:
-            w.writerow({**r, "tuned_parameters": json.dumps(tuned.get((r["estimator"], r["law"]), {}))})
+            p = params.get(r["run"]) if params else None
+            shown = _estimator_fields(p[1]) if p else frozen.get((r["estimator"], r["law"]), {})
+            w.writerow({**r, "parameters": json.dumps(shown)})
 
 
-def _cell(row: dict | None) -> str:
-    if row is None:
-        return "–"
-    if row.get("status") != "ok":
-        return f"failed: {row.get('reason', '')[:60]}"
-    parts = []
-    for metric, short, _ in CELL_METRICS:
-        v = _max_metric(row, metric)
-        parts.append(f"{short} {v:.2g}" if v is not None else f"{short} –")
-    return " · ".join(parts)
-
-
-def format_error_table(spec: BenchmarkSpec, rows: list[dict]) -> str:
-    """The compact table: late-window max tracking error (max over joints), mrad, or ``failed``."""
-    by = {(r["estimator"], r["law"], r["condition"]): r for r in rows}
-    conds = [c for c, _ in spec.conditions]
-    lines = ["| estimator | law | " + " | ".join(conds) + " |", "|---|---|" + "---:|" * len(conds)]
-    for e, law in spec.pairs():
+def _table(spec: BenchmarkSpec, stats: dict, protocol: str, table: str, pairs, columns, scale: float) -> list[str]:
+    lines = ["| estimator | law | " + " | ".join(c for c, _ in columns) + " |", "|---|---|" + "---:|" * len(columns)]
+    for e, law in pairs:
         cells = []
-        for c in conds:
-            r = by.get((e, law, c))
-            v = _max_metric(r, "tracking_error_max") if r and r.get("status") == "ok" else None
-            cells.append("failed" if r and r.get("status") != "ok" else ("–" if v is None else f"{v * 1e3:.2g}"))
+        for _, key in columns:
+            c = stats.get((protocol, table, e, law, *key))
+            if c is None:
+                cells.append("–")
+            elif c[3]:
+                cells.append(f"failed {c[3]}/{c[3] + c[2]}")
+            else:
+                cells.append(fmt_ci(c[0], c[1], scale))
         lines.append(f"| {e} | {law} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return lines
 
 
-def format_markdown(spec: BenchmarkSpec, rows: list[dict], tuned: dict, name: str) -> str:
-    """benchmark.md: the compact error table, the full table (rows estimator x law, columns conditions), the
-    tuned parameters."""
-    by = {(r["estimator"], r["law"], r["condition"]): r for r in rows}
+def format_error_table(spec: BenchmarkSpec, rows: list[dict], protocol: str = "frozen") -> str:
+    """The steady-state error table of a protocol: mean ± 95 % half-width over the seeds, mrad."""
+    stats = cell_stats(rows)
+    pairs = spec.pairs() if protocol == "frozen" else [*spec.tuned_pairs(), *[(e, law) for e in UNTUNABLE
+                                                                               if e in spec.estimators
+                                                                               for law in spec.tuned_laws]]
+    cols = [(c, (c, "")) for c, _ in spec.conditions]
+    if protocol == "tuned":  # an estimator without a parameter: its frozen rows
+        stats = {**stats, **{("tuned", *k[1:]): v for k, v in stats.items() if k[0] == "frozen" and k[2] in UNTUNABLE}}
+    return "\n".join(_table(spec, stats, protocol, "steady", pairs, cols, 1e3))
+
+
+def format_markdown(spec: BenchmarkSpec, rows: list[dict], frozen: dict, chosen: dict, gains: dict, name: str,
+                    base: Scenario | None = None) -> str:
+    """benchmark.md: both protocols' steady-state and transient tables with intervals, the chattering and torque
+    tables, the selections, the noise gains, the ties, the frozen parameters and the rules."""
     conds = [c for c, _ in spec.conditions]
-    units = ", ".join(f"{short} = max over joints of {metric} ({unit})" for metric, short, unit in CELL_METRICS)
+    first = conds[0]
+    window = f"[{base.window[0]:g}, {base.window[1]:g}] s" if base else "the scenario's window"
+    tuned_pairs = [*spec.tuned_pairs(), *[(e, law) for e in UNTUNABLE if e in spec.estimators
+                                          for law in spec.tuned_laws]]
+    stats = cell_stats(rows)
+    stats_tau = cell_stats(rows, "peak_torque")
+    stats_hf = cell_stats(rows, "torque_hf_rms")
+    for st in (stats, stats_tau, stats_hf):  # an estimator without a parameter: its frozen rows are its tuned rows
+        st.update({("tuned", *k[1:]): v for k, v in list(st.items()) if k[0] == "frozen" and k[2] in UNTUNABLE})
+    steady_rows = [r for r in rows if r.get("table") == "steady" and r.get("status") == "ok"]
+    at_start = 0
+    for r in steady_rows:
+        times = [float(r[k]) for k in r if k.startswith("tracking_error_max_time_") and r[k] not in ("", None)]
+        errs = [float(r[f"tracking_error_max_{k.rsplit('_', 1)[1]}"]) for k in r
+                if k.startswith("tracking_error_max_time_") and r[k] not in ("", None)]
+        if times and base:
+            j = int(np.argmax(errs))
+            at_start += times[j] <= base.window[0] + 0.01 * (base.window[1] - base.window[0])
+    ci = f"mean ± 95 % half-width over {spec.seeds} seeds"
     lines = [f"# Benchmark {name}", "",
              "Conditions: " + "; ".join(f"**{c}** {json.dumps(ov) if ov else '(the base scenario)'}"
                                         for c, ov in spec.conditions), "",
-             "## Late-window max tracking error (max over joints, mrad)", "", format_error_table(spec, rows), "",
-             "## Error, peak torque and torque variation", "",
-             f"Each cell: {units}; the error over the scenario's metric window.", "",
-             "| estimator | law | " + " | ".join(conds) + " |", "|---|---|" + "---|" * len(conds)]
-    for e, law in spec.pairs():
-        lines.append(f"| {e} | {law} | " + " | ".join(_cell(by.get((e, law, c))) for c in conds) + " |")
-    lines += ["", "## Tuned parameters (stated rules on the tuning condition, frozen for every condition)", "",
+             "## Rules", "",
+             f"- **Start (every run, every estimator):** the estimate from the first measurement, "
+             "e1_hat(0) = q_meas(0) - theta_d(0), e2_hat(0) = 0 (`estimator.init = \"first_measurement\"`).",
+             f"- **Steady-state window {window}:** {STEADY_RULE}. Measured check: {at_start} of "
+             f"{len(steady_rows)} steady runs have their window maximum in the window's first 1 %.",
+             f"- **Transient (condition {first}, {spec.transient_duration:g} s):** `velocity` = on the path with an "
+             f"unknown initial velocity error of {spec.transient_velocity:g} rad/s on joint 1 (estimate 0); `offset` = "
+             f"joint 1 {spec.transient_offset:g} rad off the path (the thesis' start), the estimate from the first "
+             "measurement. (A mid-run disturbance is not in the simulator's plumbing.)",
+             f"- **Statistics:** each cell is the {ci} (Student t; the seed draws the sensor noise and a "
+             f"{spec.jitter:g} rad rms initial jitter, which exposes the discontinuous loops' sensitivity to "
+             "last-bit changes). Differences inside the intervals are ties.",
+             "- **frozen:** every part's parameters from its stated rule on the tuning condition (clean sensor, no "
+             "delay, nominal payload), the Kalman filter's R included; nothing re-chosen per judged condition.",
+             f"- **tuned:** each estimator family's principal parameter searched per condition over the same "
+             f"{spec.budget} candidates w = " + ", ".join(f"{w:.3g}" for w in spec.grid()) +
+             f" rad/s (laws: {', '.join(spec.tuned_laws)}), chosen by the mean steady error on "
+             f"{spec.tuning_seeds} tuning seed(s) ({TUNING_SEED0}...), reported on the held-out seeds 0..{spec.seeds - 1}.",
+             "- `true_velocity` reads the plant's velocity: not realizable; the ideal sensor, **not** an upper bound "
+             "on accuracy (a law can track better with an estimate than with the true velocity).",
+             ""]
+    for protocol in PROTOCOLS:
+        pairs = spec.pairs() if protocol == "frozen" else tuned_pairs
+        if not pairs:
+            continue
+        cols = [(c, (c, "")) for c in conds]
+        lines += [f"## {protocol}: steady-state max tracking error (max over joints, mrad; {ci})", "",
+                  *_table(spec, stats, protocol, "steady", pairs, cols, 1e3), "",
+                  f"## {protocol}: chattering -- the torque's high-frequency RMS (content above ~50 Hz, max over joints, "
+                  f"N m; {ci})", "", *_table(spec, stats_hf, protocol, "steady", pairs, cols, 1.0), "",
+                  f"## {protocol}: steady-state peak torque (max over joints, N m; {ci})", "",
+                  *_table(spec, stats_tau, protocol, "steady", pairs, cols, 1.0), ""]
+        lines += [f"## {protocol}: transient ({first}; peak torque and peak error over the run; {ci})", "",
+                  "| estimator | law | " + " | ".join(f"{k}: peak tau (N m)" for k in TRANSIENT_KINDS) + " | "
+                  + " | ".join(f"{k}: peak e (mrad)" for k in TRANSIENT_KINDS) + " |",
+                  "|---|---|" + "---:|" * (2 * len(TRANSIENT_KINDS))]
+        for e, law in pairs:
+            cells = []
+            for st, scale in ((stats_tau, 1.0), (stats, 1e3)):
+                for k in TRANSIENT_KINDS:
+                    c = st.get((protocol, "transient", e, law, first, k))
+                    cells.append("–" if c is None else f"failed {c[3]}/{c[3] + c[2]}" if c[3] else
+                                 fmt_ci(c[0], c[1], scale))
+            lines.append(f"| {e} | {law} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += ["## Ties (steady state): per law and condition, the best estimator and those whose interval overlaps "
+              "its", "", "| protocol | law | condition | best | tied with it |", "|---|---|---|---|---|"]
+    for protocol in PROTOCOLS:
+        for law in (spec.laws if protocol == "frozen" else spec.tuned_laws):
+            ests = spec.estimators if protocol == "frozen" else [e for e, lw in tuned_pairs if lw == law]
+            for c in conds:
+                best, tied = ties(stats, protocol, law, c, ests)
+                if best:
+                    lines.append(f"| {protocol} | {law} | {c} | {best} | {', '.join(tied) or '(none)'} |")
+    if spec.tuned_pairs():
+        lines += ["", "## tuned: the selected bandwidth w per condition (rad/s; the family's parameter at w: module "
+                  "docstring)", "", "| estimator | law | " + " | ".join(conds) + " |", "|---|---|" + "---:|" * len(conds)]
+        for e, law in spec.tuned_pairs():
+            cells = [("all failed" if chosen.get((e, law, c)) is None else f"{chosen[e, law, c]:.3g}") for c in conds]
+            lines.append(f"| {e} | {law} | " + " | ".join(cells) + " |")
+        search = {}
+        for r in rows:
+            if r.get("table") == "search" and r["condition"] in conds[:2]:
+                search.setdefault((r["estimator"], r["law"], r["condition"], float(r["bandwidth"])), []).append(
+                    row_error(r))
+        lines += ["", f"## Noise sensitivity against steady error (the Pareto fronts, `benchmark_pareto.png`)", "",
+                  f"White-noise velocity gain RMS(e2_hat) / sigma (1/s, open loop, sigma = {NOISE_GAIN_STD:g} rad, at "
+                  f"{first}'s control period) and the mean steady error (mrad) on the tuning seeds in "
+                  + " and ".join(conds[:2]) + "; `frozen` = the rule's parameter.", "",
+                  "| estimator | law | w (rad/s) | noise gain (1/s) | " + " | ".join(f"e {c} (mrad)" for c in conds[:2])
+                  + " |", "|---|---|---:|---:|" + "---:|" * len(conds[:2])]
+        for e, law in spec.tuned_pairs():
+            g = gains.get((e, law, "frozen"))
+            fr = [stats.get(("frozen", "steady", e, law, c, "")) for c in conds[:2]]
+            lines.append(f"| {e} | {law} | frozen | {'–' if g is None else f'{g:.3g}'} | " + " | ".join(
+                f"{x[0] * 1e3:.2g}" if x and x[2] and not x[3] else "–" for x in fr) + " |")
+            for w in spec.grid():
+                gw = gains.get((e, law, w))
+                errs = [search.get((e, law, c, w)) for c in conds[:2]]
+                shown = ["failed" if v is None or any(x is None for x in v) else f"{np.mean(v) * 1e3:.2g}" for v in errs]
+                lines.append(f"| {e} | {law} | {w:.3g} | {'–' if gw is None else f'{gw:.3g}'} | " + " | ".join(shown)
+                             + " |")
+    lines += ["", "## frozen: the parameters (stated rules on the tuning condition, the same for every condition)", "",
               "| estimator | law | parameters |", "|---|---|---|"]
-    for (e, law), p in tuned.items():
+    for (e, law), p in frozen.items():
         shown = {k: v for k, v in p.items() if "sat_" not in k and "rho" not in k and "beta" not in k}
         own = "(the scenario's own)"
         lines.append(f"| {e} | {law} | {json.dumps(shown) if shown else own} |")
     for label, ctrl in spec.controllers:
-        lines.append(f"| {USER} | {label} | {ctrl}: made by its own code for each condition's scenario "
-                     "(not tuned by vsc-robot) |")
-    lines += ["", "`true_velocity` reads the plant's velocity: not realizable, an upper bound.",
-              "The Kalman filter's measurement variance R is the judged sensor's; everything else is frozen."]
-    return "\n".join(lines) + "\n"
+        lines.append(f"| {USER} | {label} | {ctrl}: made by its own code from each *judged* condition's designer view "
+                     "(its control period and sensor datasheet, which the frozen built-in parts do not get beyond the "
+                     "control period; not the true payload or the unmodelled imperfections) |")
+    return "\n".join(ln for ln in lines if ln is not None) + "\n"
 
 
 def heatmap(path: Path, spec: BenchmarkSpec, rows: list[dict], name: str) -> None:
-    """log10 of the late-window max tracking error, rows estimator x law, columns conditions (failed: hatched)."""
+    """log10 of the frozen protocol's mean steady error, rows estimator x law, columns conditions (failed: marked)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    by = {(r["estimator"], r["law"], r["condition"]): r for r in rows}
+    stats = cell_stats(rows)
     conds = [c for c, _ in spec.conditions]
     pairs = spec.pairs()
     z = np.full((len(pairs), len(conds)), np.nan)
     for i, (e, law) in enumerate(pairs):
         for j, c in enumerate(conds):
-            r = by.get((e, law, c))
-            v = _max_metric(r, "tracking_error_max") if r and r.get("status") == "ok" else None
-            if v:
-                z[i, j] = math.log10(v)
+            st = stats.get(("frozen", "steady", e, law, c, ""))
+            if st and st[2] and not st[3] and st[0] > 0:
+                z[i, j] = math.log10(st[0])
     fig, ax = plt.subplots(figsize=(1.4 * len(conds) + 3, 0.32 * len(pairs) + 1.6))
     im = ax.imshow(z, aspect="auto", cmap="viridis")
     for i, j in zip(*np.nonzero(np.isnan(z))):
         ax.text(j, i, "failed", ha="center", va="center", fontsize=6, color="red")
     ax.set_xticks(range(len(conds)), conds, rotation=30, ha="right", fontsize=8)
     ax.set_yticks(range(len(pairs)), [f"{e} + {law}" for e, law in pairs], fontsize=7)
-    fig.colorbar(im, ax=ax, label="log10 late max |theta - theta_d| (rad)")
-    ax.set_title(f"{name}: tracking error per estimator + law and condition", fontsize=10)
+    fig.colorbar(im, ax=ax, label="log10 mean steady max |theta - theta_d| (rad)")
+    ax.set_title(f"{name}: frozen protocol, steady-state error over {spec.seeds} seeds", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def pareto(path: Path, spec: BenchmarkSpec, rows: list[dict], gains: dict, name: str) -> None:
+    """Per estimator family, across the search grid: the noise gain (x) against the mean steady error (y) on the
+    tuning seeds, one panel per condition of the first two (and per tuned law); the frozen rule's point marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    conds = [c for c, _ in spec.conditions][:2]
+    stats = cell_stats(rows)
+    search: dict[tuple, list] = {}
+    for r in rows:
+        if r.get("table") == "search":
+            search.setdefault((r["estimator"], r["law"], r["condition"], float(r["bandwidth"])), []).append(row_error(r))
+    laws = list(spec.tuned_laws) or list(spec.laws[:1])
+    fig, axes = plt.subplots(len(laws), len(conds), figsize=(6.2 * len(conds), 4.6 * len(laws)), squeeze=False)
+    cmap = plt.get_cmap("tab10")
+    ests = [e for e in spec.estimators if e not in UNTUNABLE]
+    for i, law in enumerate(laws):
+        for j, c in enumerate(conds):
+            ax = axes[i, j]
+            for k, e in enumerate(ests):
+                pts = []
+                for w in spec.grid():
+                    v = search.get((e, law, c, w))
+                    g = gains.get((e, law, w))
+                    if v and all(x is not None for x in v) and g:
+                        pts.append((g, float(np.mean(v)) * 1e3, w))
+                if pts:
+                    xs, ys, ws = zip(*pts)
+                    ax.plot(xs, ys, "-o", color=cmap(k % 10), ms=4, lw=1.2, label=e)
+                    for x, y, w in (pts[0], pts[-1]):
+                        ax.annotate(f"{w:.0f}", (x, y), fontsize=6, color=cmap(k % 10), xytext=(3, 3),
+                                    textcoords="offset points")
+                g = gains.get((e, law, "frozen"))
+                st = stats.get(("frozen", "steady", e, law, c, ""))
+                if g and st and st[2] and not st[3]:
+                    ax.plot([g], [st[0] * 1e3], marker="*", ms=11, color=cmap(k % 10), mec="k", mew=0.6, ls="none")
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.grid(True, which="both", alpha=0.3)
+            ax.set_xlabel("white-noise velocity gain RMS(e2_hat)/sigma (1/s)")
+            ax.set_ylabel("steady max |e1| (mrad), mean over tuning seeds")
+            ax.set_title(f"{c}, law {law}", fontsize=10)
+            if i == 0 and j == 0:
+                ax.legend(fontsize=7, loc="best")
+    fig.suptitle(f"{name}: Pareto fronts across each family's bandwidth w (labels: w in rad/s at the ends; "
+                 f"star: the frozen rule)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
 def best_runs(spec: BenchmarkSpec, rows: list[dict]) -> list[tuple[str, str, dict]]:
-    """Per condition and estimator, the run (over laws) with the smallest late-window error: (condition, estimator, row)."""
+    """Per condition and estimator, the frozen steady run of seed 0 (over laws) with the smallest error."""
     out = []
     for c, _ in spec.conditions:
         for e in (*spec.estimators, *((USER,) if spec.controllers else ())):
-            cands = [r for r in rows if r["condition"] == c and r["estimator"] == e and r.get("status") == "ok"]
+            cands = [r for r in rows if r.get("protocol") == "frozen" and r.get("table") == "steady"
+                     and r["condition"] == c and r["estimator"] == e and str(r.get("seed")) == "0"
+                     and r.get("status") == "ok"]
             if cands:
                 out.append((c, e, min(cands, key=lambda r: _max_metric(r, "tracking_error_max") or math.inf)))
     return out
 
 
 def write_overlay(path: Path, spec: BenchmarkSpec, rows: list[dict], planned: dict, name: str) -> None:
-    """The best run of each estimator per condition, simulated again (deterministic) and overlaid.
+    """The best frozen run of each estimator per condition (seed 0), simulated again (deterministic) and overlaid.
 
-    Labels are ``condition/estimator``; the runs' table gives each one's law and error. ``planned``:
-    run name -> its :class:`vsc_robot.sweep.PlannedRun`.
+    Labels are ``condition/estimator``; ``planned``: run name -> its :class:`vsc_robot.sweep.PlannedRun`.
     """
     from vsc_robot import testbed
     from vsc_robot.recording import write_sweep_recording
@@ -436,23 +1055,32 @@ def write_overlay(path: Path, spec: BenchmarkSpec, rows: list[dict], planned: di
 
 
 def cmd_benchmark(args) -> int:
-    """Handler of ``vsc-robot benchmark``: runs the file, prints the table's location and the speed figures."""
+    """Handler of ``vsc-robot benchmark``: runs the file, prints the tables, the phases' times and the speed."""
     from vsc_robot.cliargs import overrides_from_args
     from vsc_robot.scenario import SCENARIO_DIR
 
     res = benchmark(args.file or SCENARIO_DIR / "benchmark_two_link.toml", out_root=args.out,
                     overrides=overrides_from_args(args), parallel=args.parallel, executor=args.executor,
                     scheduler=args.scheduler, batch=args.batch, progress=not args.quiet,
-                    record=not args.no_recording, controllers=args.controller)
+                    record=not args.no_recording, controllers=args.controller, quick_form=args.quick)
     d = Path(res["directory"])
-    print((d / "benchmark.md").read_text().split("## Error, peak torque")[0].rstrip())
+    md = (d / "benchmark.md").read_text()
+    for title in ("## frozen: steady-state max tracking error", "## tuned: steady-state max tracking error"):
+        if title in md:
+            part = md[md.index(title):]
+            print(part[:part.index("\n\n", part.index("|"))].rstrip() + "\n")
+    for label, secs in res["phases_s"].items():
+        print(f"  {label}: {secs:.1f} s")
     ratio = res["ratio_to_bare"]
     print(f"benchmark {res['name']}: {res['runs']} runs ({res['executed']} executed, {res['reused']} reused, "
-          f"{res['failed']} failed) in {res['wall_time_s']:.1f} s wall; {res['run_steps']:,} run-steps"
+          f"{res['failed']} failed; {res['seeds']} seeds per cell, protocols frozen and tuned) in "
+          f"{res['wall_time_s']:.1f} s wall; {res['run_steps']:,} run-steps"
           + (f", {res['us_per_run_step']:.2f} us per run-step = {ratio:.2f} x a bare mj_step "
              f"({res['bare_mj_step_us']:.2f} us, this process)" if ratio else ""))
-    print(f"wrote {d}/benchmark.csv, benchmark.md, benchmark_heatmap.png" +
+    print(f"recording: {res['recording']}")
+    print(f"wrote {d}/benchmark.csv, benchmark.md, benchmark_heatmap.png, benchmark_pareto.png" +
           (", benchmark.rrd" if (d / "benchmark.rrd").exists() else ""))
+    sys.stdout.flush()
     return 0
 
 
@@ -460,7 +1088,8 @@ def register_cli(subparsers):
     """Adds the ``benchmark`` subcommand to ``vsc-robot``'s subparsers."""
     from vsc_robot.sweep import EXECUTORS
 
-    p = subparsers.add_parser("benchmark", help="every estimator x law under the same conditions, one table")
+    p = subparsers.add_parser("benchmark", help="every estimator x law under the same conditions: frozen and tuned "
+                                                "protocols, intervals over seeds")
     p.add_argument("file", nargs="?", default=None,
                    help="benchmark file or name in scenarios/ (default: benchmark_two_link)")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",
@@ -471,7 +1100,11 @@ def register_cli(subparsers):
     p.add_argument("--executor", choices=EXECUTORS, default="local", help="local process pool or a Dask cluster")
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://10.0.0.5:8786")
     p.add_argument("--batch", type=int, help="runs per lockstep batch (default: [benchmark].batch or 8)")
-    p.add_argument("--no-recording", action="store_true", help="skip benchmark.rrd")
+    p.add_argument("--quick", action="store_true",
+                   help=f"a first look: the first {QUICK['conditions']} conditions, {QUICK['seeds']} seeds, a "
+                        f"{QUICK['budget']}-point search (into OUT/benchmarks/<name>_quick/)")
+    p.add_argument("--no-recording", action="store_true",
+                   help="skip benchmark.rrd (an earlier run's is removed, and the command says so)")
     p.add_argument("--controller", action="append", metavar="FILE.py:NAME",
                    help="add your own controller as a row (NAME(scenario) returns it, see docs/user_controller.md); "
                         "repeatable")

@@ -11,7 +11,7 @@ import numpy as np
 from vsc_robot import estimators, laws, models, paths, tuning
 from vsc_robot import sensor as sensor_mod
 from vsc_robot.controller import Composition, CompositionBatch
-from vsc_robot.estimators import eso, kalman, levant
+from vsc_robot.estimators import ehgo, eso, kalman, levant
 from vsc_robot.estimators.eso import EsoParams
 from vsc_robot.estimators.finite_difference import FiniteDifferenceParams
 from vsc_robot.estimators.kalman import KalmanParams
@@ -159,7 +159,15 @@ def estimator_params(s: Scenario, nominal: NominalModel, path, design: Ch4Design
     """The typed parameters of the scenario's estimator: given values, else the rules of :mod:`vsc_robot.tuning`."""
     e = s.estimator
     if e.kind == "high_gain":
-        return HighGainParams(eps=e.eps, alpha1=e.alpha1, alpha2=e.alpha2)
+        if e.model_input:  # the thesis' observer, built exactly as before the option existed
+            return HighGainParams(eps=e.eps, alpha1=e.alpha1, alpha2=e.alpha2)
+        return HighGainParams(eps=e.eps, alpha1=e.alpha1, alpha2=e.alpha2, model_input=False)
+    if e.kind == "ehgo":
+        if e.ehgo_sigma_max:
+            return ehgo.EhgoParams(eps=e.eps, alpha=tuple(e.ehgo_alpha), sigma_max=tuple(e.ehgo_sigma_max),
+                                   model_input=e.model_input)
+        return ehgo.tune(e.eps, tuning.error_accel_bound(s, nominal, path, design), alpha=tuple(e.ehgo_alpha),
+                         model_input=e.model_input)
     if e.kind == "finite_difference":
         return FiniteDifferenceParams(cutoff_hz=e.cutoff_hz or 1.0 / (2.0 * math.pi * e.eps))
     if e.kind == "eso":
@@ -169,7 +177,8 @@ def estimator_params(s: Scenario, nominal: NominalModel, path, design: Ch4Design
             return LevantParams(L=tuple(e.levant_L))
         return levant.tune(tuning.error_accel_bound(s, nominal, path, design), margin=e.levant_margin)
     if e.kind == "kalman":
-        r = kalman.measurement_variance(s.sensor.noise_std, s.sensor.quantization)
+        r = (kalman.measurement_variance(s.sensor.noise_std, s.sensor.quantization) if e.kalman_meas_var < 0
+             else e.kalman_meas_var)
         if e.kalman_accel_std:
             return KalmanParams(accel_std=tuple(e.kalman_accel_std), meas_var=r)
         return kalman.tune(tuning.error_accel_bound(s, nominal, path, design), meas_var=r)
@@ -202,6 +211,22 @@ def initial_state(s: Scenario, path, n: int) -> tuple[np.ndarray, np.ndarray, np
     else:
         e_hat0 = np.asarray(s.initial.e_hat0, float)
     return q0, qd0, e_hat0
+
+
+def first_measurement_estimate(rig: "Rig") -> np.ndarray:
+    """``estimator.init = "first_measurement"``: e1_hat(0) = q_meas(0) - theta_d(0), e2_hat(0) = 0, shape (2n,).
+
+    q_meas(0) is the sensor's first sample of the initial pose (its noise drawn from the seed, its
+    quantization and bias), computed on a copy of the sensor, so the run's own sensor is untouched and
+    the estimate is the one an estimator initialised from its first encoder reading would hold.
+    """
+    n = len(rig.q0)
+    q_meas0 = np.zeros(n)
+    se = rig.sensor
+    sensor_mod.measure(0, rig.q0.copy(), se.st, se.noise, se.history.copy(), q_meas0)
+    e_hat0 = np.zeros(2 * n)
+    e_hat0[0::2] = q_meas0 - rig.ref[0, 0]
+    return e_hat0
 
 
 def make_sensor(s: Scenario, n: int, n_steps: int) -> sensor_mod.Sensor:
@@ -259,6 +284,8 @@ def build(s: Scenario) -> Setup:
     law = laws.make(s.controller.law, lparams, nominal, path, n, h, tau_max)
     est = estimators.make(s.estimator.kind, estimator_params(s, nominal, path, design), n, h)
     _, _, e_hat0 = initial_state(s, path, n)
+    if s.estimator.init == "first_measurement":
+        e_hat0 = first_measurement_estimate(rig)
     controller = Composition(est, law, nominal, path, rig.ref, h, e_hat0)
     return Setup(s, rig.plant, nominal, path, design, controller, rig.sensor, rig.q0, rig.qd0, e_hat0)
 

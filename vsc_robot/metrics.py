@@ -10,8 +10,13 @@ from vsc_robot.scenario import Scenario
 from vsc_robot.trajectory import Trajectory
 
 #: Per-joint metric keys (each a list of n floats), in report order.
-PER_JOINT = ("ultimate_tracking_error", "tracking_error_max", "tracking_error_rms", "peak_velocity", "peak_velocity_estimate", "peak_torque",
-             "torque_total_variation_per_s", "peak_estimation_error_velocity_late")
+PER_JOINT = ("ultimate_tracking_error", "tracking_error_max", "tracking_error_max_time", "tracking_error_rms", "peak_velocity", "peak_velocity_estimate", "peak_torque",
+             "torque_total_variation_per_s", "peak_estimation_error_velocity_late", "torque_hf_rms")
+
+#: The chattering measure's smoothing window, s: torque_hf_rms is the RMS over the metric window of tau minus
+#: its centred moving mean over this span (a boxcar whose first null is at 1 / span = 100 Hz; the path's and
+#: the closed loop's content, < 5 Hz, passes it unchanged to < 1 %), i.e. the torque's content above ~50 Hz.
+TORQUE_HF_SPAN = 0.01
 
 
 def reaching_time(t: np.ndarray, sigma: np.ndarray, threshold: float) -> float | None:
@@ -96,6 +101,24 @@ def ultimate_start(s: Scenario, law: str | None, reaching: float | None = None) 
                             f"(error time constant {tau:.3g} s)")
 
 
+def torque_hf_rms(t: np.ndarray, tau: np.ndarray, window: tuple[float, float], span: float = TORQUE_HF_SPAN
+                  ) -> np.ndarray:
+    """RMS over ``window`` of tau minus its centred moving mean over ``span`` s, shape (n,), N m.
+
+    A chattering measure that, unlike the total variation, does not grow with the sampling rate for the
+    same torque signal: the high-frequency torque's RMS (what heats a motor and excites a structure).
+    """
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    half = max(1, int(round(span / dt / 2)))
+    c = np.concatenate([np.zeros((1, tau.shape[1])), np.cumsum(tau, axis=0)])
+    idx = np.arange(len(t))
+    lo, hi = np.clip(idx - half, 0, len(t)), np.clip(idx + half + 1, 0, len(t))
+    mean = (c[hi] - c[lo]) / (hi - lo)[:, None]
+    w = (t >= window[0] - 1e-12) & (t <= window[1] + 1e-12)
+    hf = (tau - mean)[w]
+    return np.sqrt((hf ** 2).mean(axis=0)) if hf.size else np.full(tau.shape[1], np.nan)
+
+
 def true_sigma(traj: Trajectory, surface_slope) -> np.ndarray:
     """sigma_i = m_i e1_i + e2_i on the true state, shape (T, n), rad/s."""
     return np.asarray(surface_slope, float) * traj.e1 + traj.e2
@@ -175,10 +198,12 @@ def compute(traj: Trajectory, s: Scenario) -> dict:
         "ultimate_tracking_error": ult,
         "tracking_error_max": e1.max(axis=0).tolist(),
         "tracking_error_rms": np.sqrt((e1 ** 2).mean(axis=0)).tolist(),
+        "tracking_error_max_time": traj.t[w][np.argmax(e1, axis=0)].tolist() if e1.size else None,
         "peak_velocity": np.abs(traj.qd).max(axis=0).tolist(),
         "peak_velocity_estimate": peak_est,
         "peak_torque": np.abs(traj.tau).max(axis=0).tolist(),
         "torque_total_variation_per_s": dtau.tolist(),
+        "torque_hf_rms": torque_hf_rms(traj.t, traj.tau, (a, b)).tolist(),
         "peak_estimation_error_velocity_late": est_err,
         "saturated_fraction": float(sat_any.any(axis=1).mean()) if sat_any is not None else None,
         "saturated_fraction_per_joint": sat_any.mean(axis=0).tolist() if sat_any is not None else None,

@@ -167,7 +167,7 @@ class EstimatorSpec:
             implicit discretization), ``"eso"`` (linear extended state observer, Gao's bandwidth
             parametrization, with the nominal model as known input), ``"kalman"`` (steady-state
             Kalman filter on a constant-velocity + white-acceleration model), or ``"true_velocity"``
-            (reads the plant's velocity: NOT realizable, an upper bound; every output of such a run
+            (reads the plant's velocity: NOT realizable, the ideal sensor -- not an upper bound on accuracy; every output of such a run
             says so).
         eps: High gain: epsilon, s (> 0); observer gains alpha/eps^i. Also sets the rules of
             finite_difference and eso (the same bandwidth scale).
@@ -178,7 +178,18 @@ class EstimatorSpec:
         levant_margin: Levant: the rule's margin, L = (1 + margin) A (>= 0).
         eso_bandwidth: ESO: observer bandwidth omega0, rad/s (>= 0; 0 = the rule sqrt(alpha2) / eps).
         kalman_accel_std: Kalman: process noise sigma_a per joint, rad/s^2 (> 0); empty = the rule.
-            Its measurement variance is the sensor's (noise_std^2 + quantization^2 / 12).
+        kalman_meas_var: Kalman: measurement variance R, rad^2 (>= 0); < 0 (the default) = the judged
+            sensor's datasheet, noise_std^2 + quantization^2 / 12 (the benchmark's frozen protocol sets it
+            from the tuning condition instead).
+        model_input: high_gain, ehgo: feed the nominal model's prediction d (the thesis' (4.4)) into the
+            observer (true, the thesis); false = the same observer with d = 0.
+        ehgo_alpha: Extended high-gain observer: (alpha1, alpha2, alpha3), s^3 + alpha1 s^2 + alpha2 s +
+            alpha3 Hurwitz (default (3, 3, 1): all poles at -1/eps).
+        ehgo_sigma_max: Extended high-gain observer: saturation level of the extended state per joint,
+            rad/s^2 (> 0); empty = the rule (the error-acceleration bound of :mod:`vsc_robot.tuning`).
+        init: The estimator's initial estimate: ``"e_hat0"`` (``initial.e_hat0``, the default) or
+            ``"first_measurement"`` (e1_hat(0) = q_meas(0) - theta_d(0), e2_hat(0) = 0: what an
+            estimator started from its first encoder reading knows; ``initial.e_hat0`` must stay "zero").
     Fields of the other kinds are ignored, so that a sweep can switch ``estimator.kind``.
     """
 
@@ -191,6 +202,11 @@ class EstimatorSpec:
     levant_margin: float = 0.25
     eso_bandwidth: float = 0.0
     kalman_accel_std: Vec = ()
+    kalman_meas_var: float = -1.0
+    model_input: bool = True
+    ehgo_alpha: Vec = (3.0, 3.0, 1.0)
+    ehgo_sigma_max: Vec = ()
+    init: str = "e_hat0"
 
 
 @dataclass(frozen=True)
@@ -391,7 +407,7 @@ class Scenario:
 
 #: The part kinds a scenario may choose (each module's registry holds the same names).
 PATH_KINDS = ("cosine", "quintic", "spline")
-ESTIMATOR_KINDS = ("high_gain", "finite_difference", "levant", "eso", "kalman", "true_velocity")
+ESTIMATOR_KINDS = ("high_gain", "finite_difference", "levant", "eso", "kalman", "true_velocity", "ehgo")
 LAW_KINDS = ("oh1994", "super_twisting", "pd_gravity", "computed_torque", "robust_torque")
 
 #: Fields that moved: old dotted name -> new one (a file or --set that uses the old name is told where it went).
@@ -571,6 +587,16 @@ def validate(s: Scenario) -> Scenario:
                 e.eso_bandwidth)
     check_field(all(x > 0 for x in e.kalman_accel_std), "estimator.kalman_accel_std",
                 "> 0 rad/s^2 per joint (empty: the rule)", list(e.kalman_accel_std))
+    a3 = e.ehgo_alpha
+    check_field(len(a3) == 3 and all(x > 0 for x in a3) and a3[0] * a3[1] > a3[2], "estimator.ehgo_alpha",
+                "3 values > 0 with alpha1 alpha2 > alpha3 (Hurwitz)", list(a3))
+    check_field(all(x > 0 for x in e.ehgo_sigma_max), "estimator.ehgo_sigma_max",
+                "> 0 rad/s^2 per joint (empty: the rule)", list(e.ehgo_sigma_max))
+    check_field(e.init in ("e_hat0", "first_measurement"), "estimator.init", "'e_hat0' or 'first_measurement'",
+                e.init)
+    if e.init == "first_measurement":
+        check_field(s.initial.e_hat0 == "zero", "initial.e_hat0", "'zero' when estimator.init = 'first_measurement'",
+                    s.initial.e_hat0)
     c = s.controller
     check_field(c.law in LAW_KINDS, "controller.law", " or ".join(repr(k) for k in LAW_KINDS), c.law)
     check_field(c.bandwidth > 0, "controller.bandwidth", "> 0 rad/s", c.bandwidth)
@@ -691,7 +717,8 @@ def validate_dims(s: Scenario, n_joints: int) -> None:
         "controller.sat_a_max": c.sat_a_max, "controller.sat_b_min": c.sat_b_min,
         "controller.sat_b_max": c.sat_b_max, "controller.gamma": c.gamma, "plant.torque_limit": s.plant.torque_limit,
         "sensor.bias": s.sensor.bias, "estimator.levant_L": s.estimator.levant_L,
-        "estimator.kalman_accel_std": s.estimator.kalman_accel_std, "controller.st_k1": c.st_k1,
+        "estimator.kalman_accel_std": s.estimator.kalman_accel_std, "estimator.ehgo_sigma_max":
+        s.estimator.ehgo_sigma_max, "controller.st_k1": c.st_k1,
         "controller.st_k2": c.st_k2, "controller.rt_gain": c.rt_gain,
         "controller.rt_boundary_layer": c.rt_boundary_layer, "controller.rt_cz": c.rt_cz, "controller.rt_cs": c.rt_cs,
     }

@@ -16,10 +16,10 @@ NEVER_REACHED = "never reached"
 
 #: Units of metrics.json's keys (per-joint keys also as ``key_<joint>`` in sweep tables); absent = no unit.
 METRIC_UNITS = {
-    "ultimate_tracking_error": "rad", "tracking_error_max": "rad", "tracking_error_rms": "rad",
+    "ultimate_tracking_error": "rad", "tracking_error_max": "rad", "tracking_error_rms": "rad", "tracking_error_max_time": "s",
     "final_tracking_error": "rad", "peak_velocity": "rad/s", "peak_velocity_estimate": "rad/s",
     "peak_estimation_error_velocity_late": "rad/s", "peak_torque": "N m", "torque_total_variation_per_s": "N m/s",
-    "reaching_time": "s", "reaching_time_estimate": "s", "last_saturation_time": "s", "window_start": "s",
+    "torque_hf_rms": "N m", "reaching_time": "s", "reaching_time_estimate": "s", "last_saturation_time": "s", "window_start": "s",
     "window_end": "s", "ultimate_window_start": "s", "ultimate_window_end": "s", "eps": "s", "mu": "rad/s",
     "payload": "kg", "nominal_payload": "kg", "duration": "s", "control_dt": "s",
     "switching_gain_max": "rad/s^2", "switching_gain_min": "rad/s^2", "switching_beta": "rad/s^2",

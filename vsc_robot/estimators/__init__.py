@@ -13,7 +13,8 @@ kind                   what                                                     
 ``levant``             Levant's robust exact differentiator, implicit discretization  no
 ``eso``                linear extended state observer (Gao), nominal model as input  no
 ``kalman``             steady-state Kalman filter, constant velocity + white accel.  no
-``true_velocity``      the plant's velocity: an upper bound, NOT realizable            YES
+``true_velocity``      the plant's velocity (the ideal sensor), NOT realizable           YES
+``ehgo``               Khalil's extended high-gain observer (Freidovich & Khalil 2008)  no
 =====================  ==========================================================  ===========
 
 Numba caches each kernel per file and does not notice when a function it calls changes in
@@ -29,13 +30,13 @@ from typing import ClassVar
 import numba
 import numpy as np
 
-from vsc_robot.estimators import eso, finite_difference, high_gain, kalman, levant, true_velocity
+from vsc_robot.estimators import ehgo, eso, finite_difference, high_gain, kalman, levant, true_velocity
 from vsc_robot.parts import Part
 
-KINDS = ("high_gain", "finite_difference", "levant", "eso", "kalman", "true_velocity")
-HIGH_GAIN, FINITE_DIFFERENCE, LEVANT, ESO, KALMAN, TRUE_VELOCITY = range(len(KINDS))
+KINDS = ("high_gain", "finite_difference", "levant", "eso", "kalman", "true_velocity", "ehgo")
+HIGH_GAIN, FINITE_DIFFERENCE, LEVANT, ESO, KALMAN, TRUE_VELOCITY, EHGO = range(len(KINDS))
 MODULES = {"high_gain": high_gain, "finite_difference": finite_difference, "levant": levant, "eso": eso,
-           "kalman": kalman, "true_velocity": true_velocity}
+           "kalman": kalman, "true_velocity": true_velocity, "ehgo": ehgo}
 
 
 @dataclass
@@ -82,3 +83,5 @@ def update(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_
         kalman.update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
     elif kind == TRUE_VELOCITY:
         true_velocity.update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, e1_hat, e2_hat)
+    elif kind == EHGO:
+        ehgo.update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)

@@ -41,17 +41,27 @@ class HighGainParams:
         eps: epsilon, s (> 0); the gains are alpha1 / eps and alpha2 / eps^2.
         alpha1: alpha1 (> 0).
         alpha2: alpha2 (> 0); s^2 + alpha1 s + alpha2 has real roots when alpha2 <= alpha1^2 / 4.
+        model_input: True (the thesis): the model input d drives e2_hat'; False: d = 0.
     """
 
     eps: float = 0.005
     alpha1: float = 2.0
     alpha2: float = 1.0
+    model_input: bool = True
 
 
 def prepare(params: HighGainParams, n: int, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """State rows and the update matrix K, shape (2n, 5n), for n joints at control period h."""
+    """State rows and the update matrix K, shape (2n, 5n), for n joints at control period h.
+
+    ``model_input = False`` zeroes K's d_prev column block: the same observer with d = 0 in (4.4)
+    (the thesis' proof needs d; in a sampled loop it also carries the model's mismatch and the
+    law's switching into the estimate, which the benchmark's rows without it measure).
+    """
     st = np.zeros((len(ROWS), n))
-    return st, stacked_update_matrix(discretize(params.eps, params.alpha1, params.alpha2, h), n)
+    mat = stacked_update_matrix(discretize(params.eps, params.alpha1, params.alpha2, h), n)
+    if not params.model_input:
+        mat[:, ROWS.d_prev * n:(ROWS.d_prev + 1) * n] = 0.0
+    return st, mat
 
 
 def reset(st: np.ndarray, mat: np.ndarray, e1_hat0: np.ndarray, e2_hat0: np.ndarray) -> None:

@@ -37,7 +37,7 @@ def run_files(keep: str) -> tuple[str, ...]:
 LOCK_NAME = ".sweep.lock"
 #: What a sweep directory may hold; a directory with anything else is not taken for a sweep's.
 SWEEP_ENTRIES = re.compile(r"^(?:runs|figures|summary\.csv|sweep\.json|sweep\.rrd|\.sweep\.lock|"
-                           r"benchmark\.(?:csv|md|rrd|json)|benchmark_heatmap\.png)$")
+                           r"benchmark\.(?:csv|md|rrd|json)|benchmark_(?:heatmap|pareto)\.png)$")
 
 
 # --------------------------------------------------------------------------- declaration
