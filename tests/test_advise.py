@@ -46,6 +46,29 @@ def test_usable_range_is_the_contiguous_run_within_2x_of_the_best():
     assert advise.probe_index([4.0, 2.0, 1.0, 1.5]) == 3  # the range reaches the smallest eps: probe it
 
 
+def _mech(name: str, factor_best) -> dict:
+    return {"name": name, "factor_best": factor_best}
+
+
+def test_the_advisor_says_when_eps_does_not_matter_and_names_the_dominant_mechanism():
+    # The error flat over the grid (1.08x), friction removing 24x of it: the headline says eps does not matter.
+    flat = [0.93, 0.95, 0.9, 0.92, 0.97, 0.91, 0.94]
+    matters, text = advise._eps_verdict(flat, [_mech("noise", 1.01), _mech("coulomb_friction", 24.0)])
+    assert not matters and "eps does not matter" in text and "coulomb_friction dominates" in text and "24x" in text
+    matters, text = advise._eps_verdict(flat, [_mech("noise", 1.1)])
+    assert not matters and "no single imperfection dominates" in text
+    # A grid over which the error changes 3x, or one with a failed point, is a grid where eps matters.
+    assert advise._eps_verdict([3.0, 2.0, 1.0], [_mech("coulomb_friction", 24.0)])[0]
+    assert advise._eps_verdict([1.0, math.inf, 1.0], [])[0]
+    text = advise.format_advice({"window": [1, 2], "mu_grid": None, "scenario": "x", "grid_rule": "r",
+                                 "eps_matters": False, "eps_verdict": "eps does not matter here: ...",
+                                 "table": [{"eps": 1e-3, "error": 1.0, "status": "ok"}],
+                                 "eps_range": [1e-3, 2e-3], "best_eps": 1e-3, "best_error": 1.0, "range_factor": 2,
+                                 "per_joint": [], "limited_by": "none", "limited_by_reason": "r", "mechanisms": [],
+                                 "warnings": []})
+    assert text.splitlines()[1] == "NOTE: eps does not matter here: ..."  # right under the title, first
+
+
 def _square_wave_trajectory(amplitude: float, period_steps: int, h: float, n_steps: int) -> Trajectory:
     t = h * np.arange(n_steps)
     tau = amplitude * np.where((np.arange(n_steps) // (period_steps // 2)) % 2 == 0, 1.0, -1.0)[:, None]
@@ -109,6 +132,7 @@ def test_advisors_best_eps_is_the_shipped_sweeps_measured_minimum_and_its_range_
 def test_noise_is_what_limits_small_eps_on_the_noisy_sweep(noisy):
     _, advice, _ = noisy
     assert advice["limited_by"] == "noise"
+    assert advice["eps_matters"] is True  # the error changes many times over the grid here
     (noise,) = advice["mechanisms"]  # the scenario's only imperfection
     assert advice["probe_eps"] == max(e for e in advice["eps_grid"] if e < advice["eps_range"][0])
     # Without the 2e-4 rad noise the probe's error falls ~17x and the probe would be usable; the noise

@@ -421,6 +421,7 @@ def advise(plan: AdvisePlan, *, parallel: int | None = None, progress: bool = Tr
 
     check = window_check(Trajectory.load(best_dir / "trajectory.npz"), window)
     warnings = []
+    eps_matters, eps_verdict = _eps_verdict(errors, attributed)
     if not check["late"]:
         warnings.append(f"the error still decays inside the window (first half / second half = {check['ratio']:.3g} "
                         f"> {LATE_RATIO}): start the window later (--window) or run longer (--duration)")
@@ -458,6 +459,7 @@ def advise(plan: AdvisePlan, *, parallel: int | None = None, progress: bool = Tr
         "sweep_dir": str(res.directory), "wall_time_s": time.perf_counter() - t0,
     }
     advice = _json_safe(advice)
+        "eps_matters": eps_matters, "eps_verdict": eps_verdict,
     write_advice(plan.out_dir, advice)
     return advice
 
@@ -479,6 +481,42 @@ def _limit(attributed: list[dict], reaches_smallest: bool, probe_eps: float) -> 
         return "none", (f"eps_range reaches the grid's smallest eps ({probe_eps:g} s): nothing limits small eps "
                         "within the grid")
     small = [m for m in attributed if m["small_eps"]]
+#: The error changing less than this factor over the whole eps grid means eps does not matter here.
+EPS_INSENSITIVE = 1.5
+
+
+def _eps_verdict(errors: list, attributed: list[dict]) -> tuple[bool, str]:
+    """Whether eps matters over the grid, and the headline sentence; when it does not, the mechanism whose removal
+    lowers the error most at the best eps (any mechanism, not only the small-eps ones) is named as dominant.
+
+    Args:
+        errors: E per grid point (None or inf for a failed run), in grid order.
+        attributed: The attribution rows (``factor_best``: error with / without the mechanism at the best eps).
+    """
+    finite = [e for e in errors if e is not None and math.isfinite(e) and e > 0]
+    if len(finite) < 2 or len(finite) < len(errors):
+        return True, "eps matters: some grid points fail or diverge"
+    spread = max(finite) / min(finite)
+    if spread >= EPS_INSENSITIVE:
+        return True, f"eps matters: the error changes {spread:.3g}x over the grid"
+
+    def factor(m):
+        f = m["factor_best"]
+        return math.inf if f == "inf" else (f or 0.0)
+
+    top = max(attributed, key=factor) if attributed else None
+    if top is not None and factor(top) >= LIMIT_FACTOR:
+        f = factor(top)
+        dom = (f"{top['name']} dominates: removing it lowers the error "
+               f"{'inf' if math.isinf(f) else f'{f:.3g}'}x at the best eps")
+    elif top is not None:
+        dom = f"no single imperfection dominates (the largest, {top['name']}, lowers the error {factor(top):.3g}x)"
+    else:
+        dom = "the scenario has no imperfection to attribute it to: the law and the path set the error"
+    return False, (f"eps does not matter here: the error changes only {spread:.3g}x over the whole grid "
+                   f"(< {EPS_INSENSITIVE:g}x); {dom}")
+
+
 
     def factor(m):
         f = m["factor_probe"]
@@ -596,6 +634,8 @@ def format_advice(advice: dict) -> str:
         pe, be = advice["probe_eps"] * 1e3, advice["best_eps"] * 1e3
         lines.append(f"  each imperfection removed alone: E with / without (factor) at the probe eps = {pe:.4g} ms "
                      f"and at the best eps = {be:.4g} ms")
+    if advice.get("eps_matters") is False:  # the headline: no eps advice is worth reading before this
+        lines.append(f"NOTE: {advice['eps_verdict']}")
         for m in advice["mechanisms"]:
             def cell(w, wo, f):
                 return (f"{'-' if w is None else f'{w:.3g}'} / {'-' if wo is None else f'{wo:.3g}'} "
