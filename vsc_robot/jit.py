@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TextIO
 
 #: A compile shorter than this prints nothing (a cache load takes ~10-50 ms).
@@ -27,10 +27,12 @@ class CompileClock:
     Attributes:
         seconds: Total, s.
         compiled: Kernels compiled or loaded.
+        by_kernel: Seconds per kernel name.
     """
 
     seconds: float = 0.0
     compiled: int = 0
+    by_kernel: dict[str, float] = field(default_factory=dict)
 
 
 CLOCK = CompileClock()
@@ -75,5 +77,8 @@ def compile_kernel(dispatcher, signature: tuple):
         return dispatcher.compile(signature)
     finally:
         timer.cancel()
-        CLOCK.seconds += time.perf_counter() - t0
+        dt = time.perf_counter() - t0
+        CLOCK.seconds += dt
         CLOCK.compiled += 1
+        name = getattr(dispatcher, "__name__", "kernel")
+        CLOCK.by_kernel[name] = CLOCK.by_kernel.get(name, 0.0) + dt
