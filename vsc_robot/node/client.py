@@ -14,7 +14,9 @@ writes its run with :func:`write_node_run`. Per control step k:
   torque is held (zero before any command); ``max_misses`` consecutive misses (libfranka's 20 by
   default) abort the run with the step and the figures. The simulated period k always starts at
   t_k: an on-time command acts from t_k (the node's latency inside the period is not simulated),
-  a late or held one is older by ``node_delay = (k - j) h`` for the command of step j.
+  a late or held one is older by ``node_delay = (k - j) h`` for the command of step j. A step the
+  simulator itself starts more than a quarter period late (a pause of its own: Python, the OS) moves
+  the schedule instead of charging the node (counted as ``node_sim_late_steps``).
 
 Every step logs three signals (each the same for every joint): ``node_rtt`` (s: send of SENSOR k to
 arrival of COMMAND k; for a missed step the time waited until the deadline, a lower bound),
@@ -44,8 +46,12 @@ from vsc_robot.node.server import RESERVED_SIGNALS
 DEFAULT_WATCHDOG_S = 5.0
 #: Consecutive missed deadlines that abort a real-time run (libfranka's limit at 1 kHz).
 DEFAULT_MAX_MISSES = 20
-#: Sleep until this close to a real-time tick, then spin (time.sleep overshoots by ~0.1 ms), s.
-SPIN_S = 3e-4
+#: Sleep until this close to a real-time tick, then spin (time.sleep overshoots by ~0.1 ms; a longer spin takes
+#: the CPU a node on the same host needs), s.
+SPIN_S = 1e-4
+#: A real-time step the simulator starts later than this fraction of a period after its tick moves the
+#: schedule (the simulator's lateness, counted as ``node_sim_late_steps``, is not charged to the node).
+LATE_SLACK = 0.25
 
 NODE_SIGNAL_INFO = {
     "node_rtt": ("round trip: SENSOR k sent to COMMAND k received (missed step: time waited, a lower bound)", "s"),
@@ -113,6 +119,7 @@ class NodeController:
         self.delay = np.zeros(self.n_steps)
         self.missed = np.zeros(self.n_steps, bool)
         self.late_commands = 0
+        self.sim_late_steps = 0
         self.k = 0
         self.tau = np.zeros(n)
         self.applied_step = -1
@@ -258,6 +265,13 @@ class NodeController:
         if k == 0:
             self.t0 = now()
         tick = self.t0 + k * self.h
+        late = now() - tick
+        if late > LATE_SLACK * self.h:
+            # The simulator itself started this step late (its physics, Python, a page fault, the OS): not the
+            # node's miss. The schedule moves so that the node keeps a full period; counted apart.
+            self.t0 += late
+            tick += late
+            self.sim_late_steps += 1
         left = tick - now()
         if left > SPIN_S:
             time.sleep(left - SPIN_S)
@@ -319,7 +333,8 @@ class NodeController:
                 "node_compute_max_s": float(comp.max()) if k else None,
                 "node_misses": int(self.missed[:k].sum()), "node_longest_miss_streak": int(self.longest_streak),
                 "node_max_misses": self.max_misses if self.mode == "realtime" else None,
-                "node_late_commands": int(self.late_commands)}
+                "node_late_commands": int(self.late_commands),
+                "node_sim_late_steps": int(self.sim_late_steps) if self.mode == "realtime" else None}
 
     def close(self, status: int = 0) -> None:
         """Tells the node the session is over (BYE) and closes the channel."""
@@ -349,7 +364,8 @@ def format_figures(m: dict) -> str:
             f"node compute p50 {ms(m['node_compute_p50_s'])} ms, max {ms(m['node_compute_max_s'])} ms")
     if m["node_mode"] == "realtime":
         line += (f"; misses {m['node_misses']} of {m['node_steps']} (longest streak {m['node_longest_miss_streak']}, "
-                 f"limit {m['node_max_misses']}), late commands {m['node_late_commands']}")
+                 f"limit {m['node_max_misses']}), late commands {m['node_late_commands']}; simulator late "
+                 f"{m['node_sim_late_steps']} steps")
     return line
 
 
@@ -391,6 +407,10 @@ def write_node_run(s, address: str, out_root: str | Path, *, name: str | None = 
         status = 0
     except SimulationDiverged as exc:
         outcome = exc
+    except ControllerError as exc:
+        if isinstance(exc.__cause__, NodeError):  # the loop wraps what a controller raises: the node's own line
+            raise exc.__cause__ from None
+        raise
     finally:
         node.close(status)
     wall = time.perf_counter() - t0
