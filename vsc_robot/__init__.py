@@ -60,6 +60,105 @@ def _numba_cache_dir() -> None:
 _numba_cache_dir()
 
 
+# --------------------------------------------------------------------------- a damaged or full kernel cache
+_said: set[str] = set()
+
+
+def _say_once(key: str, text: str) -> None:
+    if key not in _said:
+        _said.add(key)
+        import sys
+
+        print(f"vsc-robot: {text}", file=sys.stderr, flush=True)
+
+
+def _guard_numba_cache(caching) -> None:
+    """Makes numba's on-disk cache fail soft: a damaged (truncated) index or kernel file is removed and the
+    kernel compiled again, with one line saying so (numba would raise ``UnpicklingError`` on every run until
+    the file is deleted by hand); a cache that cannot be written (a full ``~/.cache``) is one line naming
+    the directory, and the run goes on with the kernels compiled in memory."""
+    cls = caching.IndexDataCacheFile
+    if getattr(cls, "_vsc_guarded", False):
+        return
+    load_index, load_data = cls._load_index, cls._load_data
+
+    def discard(path: str, exc: BaseException) -> None:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+        _say_once(path, f"the compiled-kernel cache file {path} was damaged ({type(exc).__name__}); discarded it, "
+                        "compiling that kernel again (once)")
+
+    def _load_index(self):
+        try:
+            return load_index(self)
+        except OSError:
+            return {}
+        except Exception as exc:  # noqa: BLE001 - UnpicklingError, EOFError, ...: a damaged file
+            discard(self._index_path, exc)
+            return {}
+
+    def _load_data(self, name):
+        try:
+            return load_data(self, name)
+        except OSError:
+            raise  # numba's load() treats a missing file as a miss
+        except Exception as exc:  # noqa: BLE001
+            discard(self._data_path(name), exc)
+            return None
+
+    cls._load_index, cls._load_data, cls._vsc_guarded = _load_index, _load_data, True
+    save_overload = caching.Cache.save_overload
+
+    def _save_overload(self, sig, data):
+        try:
+            return save_overload(self, sig, data)
+        except OSError as exc:
+            where = getattr(self, "_cache_path", None) or os.environ.get("NUMBA_CACHE_DIR", "the numba cache")
+            _say_once("save", f"warning: cannot save compiled kernels to {where}: {exc.strerror or exc}; going on "
+                              "without the cache (the next run compiles them again)")
+
+    caching.Cache.save_overload = _save_overload
+
+
+def _install_cache_guard() -> None:
+    import sys
+
+    if "numba.core.caching" in sys.modules:
+        _guard_numba_cache(sys.modules["numba.core.caching"])
+        return
+    import importlib.abc
+
+    class _GuardOnImport(importlib.abc.MetaPathFinder):
+        """Patches numba.core.caching right after it is imported (``import vsc_robot`` stays free of numba)."""
+
+        def find_spec(self, name, path, target=None):
+            if name != "numba.core.caching":
+                return None
+            for finder in sys.meta_path:
+                if finder is self or not hasattr(finder, "find_spec"):
+                    continue
+                spec = finder.find_spec(name, path, target)
+                if spec is not None and spec.loader is not None and hasattr(spec.loader, "exec_module"):
+                    original = spec.loader.exec_module
+
+                    def exec_module(module, _original=original):
+                        _original(module)
+                        _guard_numba_cache(module)
+
+                    spec.loader.exec_module = exec_module
+                    with __import__("contextlib").suppress(ValueError):
+                        sys.meta_path.remove(self)
+                    return spec
+            return None
+
+    sys.meta_path.insert(0, _GuardOnImport())
+
+
+_install_cache_guard()
+
+
 def __getattr__(name: str):
     if name in _PUBLIC:
         from vsc_robot import testbed

@@ -101,30 +101,46 @@ def cmd_run(args: argparse.Namespace) -> int:
     from vsc_robot import scenario
     from vsc_robot.run import run, run_name
 
+    from vsc_robot import testbed
+
     ov = overrides_from_args(args)
+    budget = check_wall_timeout(args.wall_timeout)
     s = scenario.load(args.scenario or scenario.DEFAULT_SCENARIO, ov)
     if getattr(args, "node", None):  # the controller in its own process (vsc_robot.node)
         from vsc_robot.node.client import cmd_run_node
 
         return cmd_run_node(args, s, ov, _prepare_out, format_run_summary)
     if args.controller:
-        from vsc_robot import testbed
-
         controller = testbed.load_controller(args.controller, s)
-        name = run_name(s, {**ov, "controller": args.controller.rsplit(":", 1)[-1]})
+        # The name carries the controller's file (a.py:make and b.py:make are two experiments) and, in its
+        # digest, the file's absolute path.
+        name = run_name(s, {**ov, "controller": testbed.spec_label(args.controller)},
+                        identity={"controller": testbed.absolute_spec(args.controller)})
         _prepare_out(args.out)
+        # In a child process, so that Ctrl-C, SIGTERM and --wall-timeout stop even a controller stuck in
+        # compiled code (testbed.run_isolated).
         res = testbed.write_controller_run(s, controller, args.out, name=name, record=not args.no_recording,
-                                           provenance=testbed.controller_provenance(args.controller, controller))
+                                           provenance=testbed.controller_provenance(args.controller, controller),
+                                           isolate=True, wall_timeout=budget)
     else:
         name = run_name(s, ov)
         _prepare_out(args.out)
-        res = run(s, args.out, name=name, record=not args.no_recording)
+        res = run(s, args.out, name=name, record=not args.no_recording, wall_timeout=budget)
     if res.status != "ok":
         print(f"run {name}: FAILED: {res.reason}", file=sys.stderr)
         return 1
     print(format_run_summary(name, s, res.metrics, res.n_steps, res.wall_time_s))
     print(f"wrote {res.directory}/")
     return 0
+
+
+def check_wall_timeout(value) -> float | None:
+    """``--wall-timeout SECONDS``: None (no budget, the default) or a number in (0, 1e7] s."""
+    if value is None:
+        return None
+    if not math.isfinite(value) or not 0 < value <= 1e7:
+        raise ScenarioError(f"--wall-timeout: must be a number of seconds in (0, 1e7] (got {value!r})")
+    return float(value)
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
@@ -158,6 +174,9 @@ def cmd_export(args: argparse.Namespace) -> int:
         raise InputError(f"export: {npz}: unreadable ({type(exc).__name__}: {exc})") from None
     with outputs.atomic_file(out) as tmp:
         traj.write_csv(tmp)
+    if out.parent.resolve() == run_dir.resolve():
+        # Into the run directory: recorded in its manifest as vsc-robot's own, so a rerun replaces it.
+        outputs.record_export(out)
     print(f"wrote {out} ({len(traj.t):,} rows x {len(traj.csv_columns())} columns)")
     return 0
 
@@ -248,6 +267,11 @@ def cmd_ch3(args: argparse.Namespace) -> int:
 def cmd_compare(args: argparse.Namespace) -> int:
     from vsc_robot.chapters.ch2 import compare_arm
 
+    from vsc_robot import preflight, scenario
+
+    s = scenario.load(args.scenario or "oh1994_two_link", overrides_from_args(args))
+    # Its three runs (and their path tables) are checked against memory before anything is allocated.
+    preflight.check_memory(s.sim.duration, s.control_dt, len(s.initial.e0) // 2 or 1, runs=3)
     _prepare_out(args.out)
     res = compare_arm(args.scenario or "oh1994_two_link", args.out, overrides=overrides_from_args(args),
                       numbers=args.numbers, record=not args.no_recording)
@@ -369,7 +393,8 @@ despite an unknown payload. Start with `vsc-robot run` (the thesis' two-link exa
 
 EPILOG = """\
 exit codes: 0 done; 1 a run diverged or a sweep has failed runs; 2 an error (one line "vsc-robot: error:
-...", nothing written); 130 interrupted; 143 terminated; 141 stdout closed early (results written)."""
+...", nothing written; a run past its --wall-timeout included); 130 interrupted; 143 terminated (within
+a few seconds, even with a controller stuck in compiled code); 141 stdout closed early (results written)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -392,7 +417,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
     p.add_argument("--controller", metavar="FILE.py:NAME",
                    help="run your own controller instead of the scenario's estimator + law: NAME(scenario) returns "
-                        "it (see docs/user_controller.md); the run goes to runs/<scenario>__controller=NAME")
+                        "it (see docs/user_controller.md); the run goes to runs/<scenario>__controller=FILE.NAME-<digest>")
+    p.add_argument("--wall-timeout", type=float, metavar="SECONDS",
+                   help="wall-clock budget of the run (default: none); past it the run is stopped (SIGTERM, then "
+                        "SIGKILL) and nothing is written (exit 2)")
     from vsc_robot.node.client import add_run_args as add_node_run_args
 
     add_node_run_args(p)
@@ -476,6 +504,16 @@ def _silence_stdout() -> None:
         pass
 
 
+def _ignore_interrupts() -> None:
+    # Interrupted: the program is ending. More Ctrl-C presses (people press three times) would land in the
+    # interpreter's shutdown (a pool's exit handler) as "Exception ignored ... KeyboardInterrupt".
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            signal.signal(sig, signal.SIG_IGN)
+        except (ValueError, OSError):
+            pass
+
+
 def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
@@ -490,7 +528,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         parser = build_parser()
         args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
-        return args.func(args)
+        code = args.func(args)
+        if code in (130, 143) and argv is None:
+            _ignore_interrupts()
+        return code
     except VscRobotError as exc:  # invalid input, unusable output directory, disk full, ...
         print(f"vsc-robot: error: {_one_line(exc)}", file=sys.stderr)
         return 2
@@ -506,6 +547,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vsc-robot: error: {where}{_one_line(exc.strerror or exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
+        if argv is None:
+            _ignore_interrupts()
         what = "terminated" if isinstance(exc, Terminated) else "interrupted"
         print(f"vsc-robot: {what}; nothing was left half-written (complete results are kept)", file=sys.stderr)
         return 143 if isinstance(exc, Terminated) else 130

@@ -409,6 +409,21 @@ def _frame_of(points: np.ndarray) -> tuple[np.ndarray, float]:
     return (lo + hi) / 2, float(max(np.max(hi - lo), 0.05))
 
 
+def _disk_errors(fn):
+    """A recording writer whose OS failures (disk full: Rerun's "File-writer thread shut down prematurely") are one
+    line (:func:`vsc_robot.outputs.recording_errors`), with Rerun's own native log lines about it held back."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(path, *args, **kwargs):
+        from vsc_robot.outputs import recording_errors
+
+        with recording_errors(path):
+            return fn(path, *args, **kwargs)
+
+    return wrapper
+
+
 def _open_stream(path: str | Path, name: str) -> rr.RecordingStream:
     """One RecordingStream per file, saving to ``path`` (parent directories created)."""
     path = Path(path)
@@ -418,6 +433,7 @@ def _open_stream(path: str | Path, name: str) -> rr.RecordingStream:
     return rec
 
 
+@_disk_errors
 def write_run_recording(path: str | Path, traj: Trajectory, *, name: str,
                         body_positions: Mapping[str, np.ndarray] | np.ndarray | None = None,
                         design: Ch4Design | None = None, ee_path: tuple[np.ndarray, np.ndarray] | None = None,
@@ -498,6 +514,7 @@ def torque_envelope(traj: Trajectory, bin_s: float = ENVELOPE_BIN) -> tuple[np.n
     return traj.t[starts], np.stack([mins, maxs], axis=2).reshape(len(starts), -1)
 
 
+@_disk_errors
 def write_sweep_recording(path: str | Path, runs: Sequence[tuple[str, Trajectory, Mapping | None]], *,
                           name: str = "sweep") -> None:
     """Writes a sweep's runs into one recording that answers the sweep's question (module docstring).

@@ -62,16 +62,48 @@ def check_not_reserved(name: str) -> None:
                             "choose another run name")
 
 
-def run_name(s: Scenario, overrides: dict | None = None) -> str:
-    """Directory name of a run: the scenario name, plus ``key=value`` for each override."""
+#: Hex digits of the digest a run or sweep name carries (24 bits: two different experiments in one output root
+#: share a name with odds of about 1 in 16 million).
+DIGEST_LEN = 6
+
+
+def overrides_digest(overrides: dict, identity: dict | None = None) -> str:
+    """A short digest of the effective overrides (full dotted names, exact values: ``repr`` of a float) and of
+    ``identity`` (what else tells the experiment apart, e.g. a controller's file), :data:`DIGEST_LEN` hex digits."""
+    canon = json.dumps({"overrides": sorted((str(k), _exact(v)) for k, v in overrides.items()),
+                        "identity": sorted((str(k), _exact(v)) for k, v in (identity or {}).items())},
+                       sort_keys=True, default=str)
+    return hashlib.sha256(canon.encode()).hexdigest()[:DIGEST_LEN]
+
+
+def _exact(v):
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, (list, tuple)):
+        return [_exact(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _exact(x) for k, x in sorted(v.items())}
+    return v
+
+
+def run_name(s: Scenario, overrides: dict | None = None, *, identity: dict | None = None) -> str:
+    """Directory name of a run: the scenario name, plus ``key=value`` for each override and a short digest of
+    the overrides (e.g. ``keep__payload=0.6-3f2a1c``).
+
+    The readable part keeps the last part of each dotted name and 6 significant digits, so it alone could
+    name two experiments alike (``plant.payload`` and ``nominal.payload``; ``eps`` 0.005000001 and
+    0.005000004); the digest covers the full names, the exact values and ``identity`` (e.g. the absolute
+    path of a user's controller file), so different experiments get different directories. Without
+    overrides the name is the scenario's own (``runs/oh1994_two_link/``).
+    """
     if not overrides:
         return s.name
+    digest = overrides_digest(overrides, identity)
     parts = [f"{k.split('.')[-1]}={_fmt(v)}" for k, v in overrides.items()]
     name = re.sub(r"[^A-Za-z0-9_.=,+\-]", "_", s.name + "__" + ",".join(parts))
-    if len(name) > outputs.MAX_NAME_LEN:  # long list overrides: keep a readable prefix, stay unique
-        digest = hashlib.sha256(name.encode()).hexdigest()[:12]
-        name = f"{name[:outputs.MAX_NAME_LEN - 14]}__{digest}"
-    return name
+    if len(name) > outputs.MAX_NAME_LEN - DIGEST_LEN - 1:  # long list overrides: keep a readable prefix
+        name = name[:outputs.MAX_NAME_LEN - DIGEST_LEN - 3] + "__"
+    return f"{name}-{digest}"
 
 
 def _fmt(v) -> str:
@@ -108,8 +140,15 @@ def write_recording(path: Path, setup: Setup | Rig, traj: Trajectory, name: str)
                                   body_index=idx)
 
 
+def _closed_loop(setup: Setup) -> Trajectory | SimulationDiverged:
+    try:
+        return simulate_setup(setup)
+    except SimulationDiverged as exc:
+        return exc
+
+
 def run(s: Scenario, out_root: str | Path, *, name: str | None = None, record: bool = True,
-        keep_trajectory: bool = True) -> RunResult:
+        keep_trajectory: bool = True, wall_timeout: float | None = None) -> RunResult:
     """Runs one scenario and writes its outputs.
 
     Args:
@@ -118,6 +157,9 @@ def run(s: Scenario, out_root: str | Path, *, name: str | None = None, record: b
         name: Directory name (default: the scenario's name).
         record: Write ``recording.rrd``.
         keep_trajectory: Write ``trajectory.npz`` (a sweep that keeps metrics only does not).
+        wall_timeout: The run's wall-clock budget, s (None: none). With one, the closed loop runs in a child
+            process (:func:`vsc_robot.testbed.run_isolated`) that is stopped when it runs out, raising
+            :class:`~vsc_robot.errors.WallTimeout` with nothing written.
 
     Returns:
         The result; a diverged simulation gives ``status="failed"`` with the reason, and its
@@ -127,17 +169,23 @@ def run(s: Scenario, out_root: str | Path, *, name: str | None = None, record: b
     check_not_reserved(name)
     preflight.check_memory(s.sim.duration, s.control_dt, len(s.initial.e0) // 2 or 1)  # build tabulates the path
     setup = build(s)  # invalid input raises here, before anything is written
-    preflight.check_run(out_root, name, s.sim.duration, s.control_dt, setup.plant.n_joints)
+    preflight.check_run(out_root, name, s.sim.duration, s.control_dt, setup.plant.n_joints,
+                        keep_trajectory=keep_trajectory)
     t0 = time.perf_counter()
-    try:
-        outcome: Trajectory | SimulationDiverged = simulate_setup(setup)
-    except SimulationDiverged as exc:
-        outcome = exc
+    outcome = _isolated(lambda: _closed_loop(setup), wall_timeout, f"run {name}")
     return write_run(setup, outcome, out_root, name, record, time.perf_counter() - t0, keep_trajectory)
 
 
+def _isolated(fn, wall_timeout: float | None, what: str):
+    if not wall_timeout:
+        return fn()
+    from vsc_robot.testbed import run_isolated
+
+    return run_isolated(fn, wall_timeout=wall_timeout, what=what)
+
+
 def run_batch(scenarios: list[Scenario], out_root: str | Path, names: list[str], *,
-              record: bool = True, keep_trajectory: bool = True) -> list[RunResult]:
+              record: bool = True, keep_trajectory: bool = True, wall_timeout: float | None = None) -> list[RunResult]:
     """Runs scenarios in lockstep (one MuJoCo model, one Pinocchio pass per step for all) and writes
     each run's outputs exactly as :func:`run` does.
 
@@ -152,6 +200,8 @@ def run_batch(scenarios: list[Scenario], out_root: str | Path, names: list[str],
         names: Run directory names, one per scenario.
         record: Write ``recording.rrd`` files.
         keep_trajectory: Write ``trajectory.npz`` files.
+        wall_timeout: Each run's wall-clock budget, s (None: none); the lockstep batch gets R times it, and raises
+            :class:`~vsc_robot.errors.WallTimeout` past it (see :func:`run`).
 
     Returns:
         One result per scenario, in order; a batched run's ``wall_time_s`` is its share (1/R) of the
@@ -168,22 +218,21 @@ def run_batch(scenarios: list[Scenario], out_root: str | Path, names: list[str],
             results[i] = RunResult(names[i], "failed", f"{type(exc).__name__}: {exc}")
     for i, st in built:
         preflight.check_run(out_root, names[i], st.scenario.sim.duration, st.scenario.control_dt,
-                            st.plant.n_joints, runs=len(built))
+                            st.plant.n_joints, runs=len(built), keep_trajectory=keep_trajectory)
     outcomes = None
     if len(built) > 1:
         t0 = time.perf_counter()
         try:
-            outcomes = simulate_batch_setups(build_batch([st for _, st in built]))
+            batch = build_batch([st for _, st in built])
+            outcomes = _isolated(lambda: simulate_batch_setups(batch), wall_timeout and wall_timeout * len(built),
+                                 f"batch of {len(built)} runs")
         except (ValueError, SimulationDiverged):
             outcomes = None  # not batchable, or MuJoCo reset the shared data: run each alone below
         share = (time.perf_counter() - t0) / len(built)
     if outcomes is None:
         for i, st in built:
             t0 = time.perf_counter()
-            try:
-                outcome: Trajectory | SimulationDiverged = simulate_setup(st)
-            except SimulationDiverged as exc:
-                outcome = exc
+            outcome = _isolated(lambda: _closed_loop(st), wall_timeout, f"run {names[i]}")
             results[i] = write_run(st, outcome, out_root, names[i], record, time.perf_counter() - t0, keep_trajectory)
     else:
         for (i, st), outcome in zip(built, outcomes):

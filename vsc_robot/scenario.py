@@ -28,6 +28,11 @@ Vec = tuple[float, ...]
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = SCENARIO_DIR / "oh1994_two_link.toml"
 MAX_SCENARIO_BYTES = 16 * 2**20  # a larger "scenario" is some other file: refuse it before reading it
+#: Value bounds that keep arithmetic finite (checked by validate before any of it runs).
+MIN_EPS = 1e-9  # s: alpha / eps^2 stays far from overflow
+MAX_ALPHA = 1e6
+MAX_STEPS = 1e12  # control steps of a run (memory refuses far fewer; this only keeps counts integers)
+MAX_JOINTS = 64
 
 
 @dataclass(frozen=True)
@@ -415,13 +420,30 @@ MOVED = {"controller.eps": "estimator.eps", "controller.alpha1": "estimator.alph
          "controller.alpha2": "estimator.alpha2"}
 
 
+#: Largest waypoint table (``path.file``) read.
+MAX_PATH_FILE_BYTES = 16 * 2**20
+
+
 def _read_path_file(pa: PathSpec):
+    import io
+    import re
+
+    from vsc_robot.outputs import open_user_file
     from vsc_robot.paths.spline import read_waypoints_csv
 
+    # A file the scenario names may be anything a scenario's author chose (/etc/passwd, /dev/zero, a FIFO): it
+    # is read only if it is a regular file of a table's size, and no error quotes a byte of it.
     try:
-        return read_waypoints_csv(pa.file)
-    except ValueError as exc:
-        raise ScenarioError(f"path.file: {exc}") from None
+        data = open_user_file(pa.file, "CSV table", MAX_PATH_FILE_BYTES)
+    except OSError as exc:
+        raise ScenarioError(f"path.file: {pa.file}: {exc.strerror or type(exc).__name__}") from None
+    try:
+        return read_waypoints_csv(io.StringIO(data.decode("utf-8")))
+    except (ValueError, UnicodeDecodeError) as exc:
+        where = re.search(r"at row (\d+), column (\d+)", str(exc))
+        at = f" (row {int(where[1]) + 2}, column {where[2]})" if where else ""
+        raise ScenarioError(f"path.file: {pa.file}: not a waypoint table{at}: expected a header line, then rows "
+                            "t, q1_deg, ..., qn_deg of numbers separated by commas, at least 2 rows") from None
 
 
 def _validate_waypoints(pa: PathSpec) -> None:
@@ -442,7 +464,8 @@ def _validate_waypoints(pa: PathSpec) -> None:
     else:
         where = "path.file" if pa.file else "path.times"
         check_field(len(times) == len(w) and len(times) >= 2 and times[0] == 0 and bool(np.all(np.diff(times) > 0)),
-                    where, f"{len(w)} strictly increasing times from 0 s (one per waypoint)", list(times))
+                    where, f"{len(w)} strictly increasing times from 0 s (one per waypoint)",
+                    f"{len(times)} times in the file's first column" if pa.file else list(times))  # not its content
 
 
 # --------------------------------------------------------------------------- parsing
@@ -574,9 +597,10 @@ def validate(s: Scenario) -> Scenario:
         _validate_waypoints(pa)
     e = s.estimator
     check_field(e.kind in ESTIMATOR_KINDS, "estimator.kind", " or ".join(repr(k) for k in ESTIMATOR_KINDS), e.kind)
-    check_field(e.eps > 0, "estimator.eps", "> 0 s", e.eps)
-    check_field(e.alpha1 > 0, "estimator.alpha1", "> 0", e.alpha1)
-    check_field(e.alpha2 > 0, "estimator.alpha2", "> 0", e.alpha2)
+    # Bounds that keep the observer's arithmetic (alpha / eps^2, alpha1^2) finite, checked before any of it.
+    check_field(MIN_EPS <= e.eps <= 1e3, "estimator.eps", f"in [{MIN_EPS:g}, 1e3] s", e.eps)
+    check_field(0 < e.alpha1 <= MAX_ALPHA, "estimator.alpha1", f"in (0, {MAX_ALPHA:g}]", e.alpha1)
+    check_field(0 < e.alpha2 <= MAX_ALPHA, "estimator.alpha2", f"in (0, {MAX_ALPHA:g}]", e.alpha2)
     check_field(e.alpha1 ** 2 >= 4 * e.alpha2, "estimator.alpha2",
                 f"<= alpha1^2/4 = {e.alpha1 ** 2 / 4:g} (real observer roots)", e.alpha2)
     check_field(e.cutoff_hz >= 0, "estimator.cutoff_hz", ">= 0 Hz (0 = the rule 1/(2 pi eps))", e.cutoff_hz)
@@ -663,6 +687,12 @@ def validate(s: Scenario) -> Scenario:
                     f"a whole multiple of the control period {s.control_dt:g} s", se.delay)
     si = s.sim
     check_field(si.duration > 0, "sim.duration", "> 0 s", si.duration)
+    # Checked before anything counts steps (duration / control period would overflow an integer at 1e308 s).
+    check_field(si.duration <= MAX_STEPS * s.control_dt, "sim.duration",
+                f"at most {MAX_STEPS:.0e} control periods ({MAX_STEPS * s.control_dt:g} s at {s.control_dt:g} s)",
+                si.duration)
+    check_field(len(s.initial.e0) <= 2 * MAX_JOINTS, "initial.e0",
+                f"a list of 2n values, n joints (at most {MAX_JOINTS})", f"{len(s.initial.e0)} values")
     check_field(len(si.window) == 2, "sim.window", "two numbers [a, b] (b = 0 means the duration)", list(si.window))
     a, b = s.window
     check_field(0 <= a < b <= si.duration + 1e-12, "sim.window", f"0 <= a < b <= sim.duration = {si.duration:g} s",
@@ -740,6 +770,8 @@ def parse_value(text: str) -> Any:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text
+    except RecursionError:
+        raise ScenarioError(f"--set value {text[:40]!r}...: nested too deeply (at most {MAX_DEPTH} levels)") from None
 
 
 def apply_overrides(raw: dict[str, Any], overrides: dict[str, Any], root: type | None = None) -> dict[str, Any]:
@@ -771,6 +803,8 @@ def apply_overrides(raw: dict[str, Any], overrides: dict[str, Any], root: type |
                 if not dataclasses.is_dataclass(tp):
                     raise ScenarioError(f"{dotted}: '{part}' is not a section")
                 node = node.setdefault(part, {})
+                if not isinstance(node, dict):  # e.g. ``plant = 5`` in the file, then --set plant.payload=1
+                    raise ScenarioError(f"{'.'.join(parts[:k + 1])}: expected a table (a [section]), got {node!r}")
                 cls = tp
     return out
 
@@ -872,10 +906,35 @@ def load_raw(path: str | Path) -> dict[str, Any]:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{p}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{p}: tables or lists nested too deeply (a scenario nests at most {MAX_DEPTH} "
+                            "levels)") from None
+    deep = _too_deep(raw)
+    if deep:
+        raise ScenarioError(f"{deep}: nested too deeply (a scenario nests at most {MAX_DEPTH} levels)")
     if not raw:
         raise ScenarioError(f"scenario: {p} is empty (no settings); give at least name = \"...\" (every other "
                             "field has a default)")
     return raw
+
+
+#: Deepest nesting of tables and lists a scenario may have (its own is 3: [path] waypoints_deg = [[...]]).
+MAX_DEPTH = 16
+
+
+def _too_deep(tree: Any) -> str:
+    """The dotted key of the first value nested deeper than :data:`MAX_DEPTH`, else "" (iterative: a 3000-level
+    file is no RecursionError)."""
+    stack = [(tree, "", 0)]
+    while stack:
+        node, where, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            return (where or "scenario")[:120]
+        if isinstance(node, dict):
+            stack += [(v, f"{where}.{k}" if where else str(k), depth + 1) for k, v in node.items()]
+        elif isinstance(node, list):
+            stack += [(v, f"{where}[{i}]", depth + 1) for i, v in enumerate(node)]
+    return ""
 
 
 def load(path: str | Path = DEFAULT_SCENARIO, overrides: dict[str, Any] | None = None) -> Scenario:

@@ -291,7 +291,7 @@ def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, durat
                 "reads_true_state": c.reads_true_state, **(info or {})}
         return to_trajectory(np.arange(n_steps) * control_dt, log, ref, names, c.signal_info, info)
     # The protocol path: any controller, in Python.
-    names = tuple(getattr(controller, "signal_names", ()))
+    names, signal_info = protocol_signals(controller)
     log = np.empty((len(LOG) + len(names), n_steps, n))
     tau_cmd = np.zeros(n)
     measure(0, qpos, sst, noise, hist, q_meas)
@@ -299,6 +299,8 @@ def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, durat
     if callable(reset):
         try:
             reset(0.0, q_meas.copy())
+        except SystemExit as exc:  # sys.exit() in the user's code is its failure, not the end of the program
+            raise ControllerError(f"controller's reset called sys.exit({exc.code!r})") from None
         except Exception as exc:  # noqa: BLE001 - the user's code: one named error, the original chained
             raise ControllerError(f"controller's reset raised {raised(exc)}") from exc
     for k in range(n_steps):
@@ -306,18 +308,49 @@ def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, durat
         t = k * control_dt
         try:
             out = controller(t, q_meas.copy())  # a copy: the controller cannot alter the sensor's output
+        except SystemExit as exc:
+            raise ControllerError(f"controller called sys.exit({exc.code!r}) at t = {t:.4f} s") from None
         except Exception as exc:  # noqa: BLE001 - as above; a try costs nothing until it catches
             raise ControllerError(f"controller raised {raised(exc)} at t = {t:.4f} s") from exc
         tau_cmd[:] = checked_torque(out, n, t)
-        sig = np.asarray(controller.signals, float).reshape(len(names), n) if names else empty
+        sig = protocol_signal_values(controller, names, n, t) if names else empty
         if not _record(k, qpos, qvel, q_meas, tau_cmd, tau_applied, sig, empty, empty, act, ctrl, log, vmax):
             raise SimulationDiverged(divergence_reason(k, t, log[LOG.qd, k], log[LOG.tau_cmd, k], vmax))
         advance()
     log[LOG.tau, n_steps - 1] = tau_applied
     label = getattr(controller, "label", None) or f"user controller {_name_of(controller)}"
     info = {"controller": label, "estimator": None, "law": None, "reads_true_state": False, **(info or {})}
-    return to_trajectory(np.arange(n_steps) * control_dt, log, ref[:n_steps], names,
-                         dict(getattr(controller, "signal_info", {}) or {}), info)
+    return to_trajectory(np.arange(n_steps) * control_dt, log, ref[:n_steps], names, signal_info, info)
+
+
+def protocol_signals(controller) -> tuple[tuple[str, ...], dict]:
+    """A protocol controller's ``signal_names`` and ``signal_info``, checked (ControllerError naming the attribute):
+    names a list of distinct identifiers-like strings, info a mapping name -> (description, unit)."""
+    names = getattr(controller, "signal_names", ())
+    if isinstance(names, (str, bytes)) or not isinstance(names, (list, tuple)) or not all(
+            isinstance(x, str) and x and x.isprintable() and len(x) <= 64 for x in names) or len(set(names)) != len(names):
+        raise ControllerError(f"controller.signal_names: must be a list of distinct names (strings of 1 to 64 "
+                              f"characters), got {type(names).__name__} {str(names)[:60]!r}")
+    info = getattr(controller, "signal_info", {}) or {}
+    if not isinstance(info, dict) or not all(
+            isinstance(k, str) and isinstance(v, (list, tuple)) and len(v) == 2 and all(isinstance(x, str) for x in v)
+            for k, v in info.items()):
+        raise ControllerError(f"controller.signal_info: must map a signal name to (description, unit), got "
+                              f"{type(info).__name__} {str(info)[:60]!r}")
+    if names and not hasattr(controller, "signals"):
+        raise ControllerError(f"controller.signals: missing; a controller with signal_names {list(names)[:4]} must "
+                              f"have signals, an array of shape ({len(names)}, n joints)")
+    return tuple(names), dict(info)
+
+
+def protocol_signal_values(controller, names: tuple[str, ...], n: int, t: float) -> np.ndarray:
+    """The controller's ``signals`` as shape (len(names), n), or a ControllerError naming what is wrong."""
+    try:
+        return np.asarray(controller.signals, float).reshape(len(names), n)
+    except Exception as exc:  # noqa: BLE001 - the user's object (a str, a wrong shape, an __array__ that raises)
+        raise ControllerError(f"controller.signals at t = {t:.4f} s: expected numbers of shape ({len(names)}, {n}) "
+                              f"(one row per signal name), got {type(getattr(controller, 'signals', None)).__name__} "
+                              f"({type(exc).__name__})") from None
 
 
 def raised(exc: BaseException) -> str:
@@ -351,9 +384,9 @@ def checked_torque(value, n: int, t: float, what: str = "controller returned a t
     """
     try:
         tau = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
+    except Exception as exc:  # noqa: BLE001 - TypeError, ValueError, or whatever the user's __array__ raises
         raise ControllerError(f"{what} of type {type(value).__name__} at t = {t:.4f} s; expected a torque array "
-                              f"of shape ({n},), N m") from None
+                              f"of shape ({n},), N m (converting it raised {type(exc).__name__})") from None
     if tau.shape != (n,):
         raise ControllerError(f"{what} of shape {tau.shape} at t = {t:.4f} s; expected ({n},) (one torque per "
                               "joint, N m)")
