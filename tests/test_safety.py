@@ -44,6 +44,13 @@ def tree(root: Path) -> dict[str, str]:
     return out
 
 
+def rname(overrides: dict) -> str:
+    """The run directory name of the default scenario with these overrides (names carry a digest of them)."""
+    from vsc_robot.run import run_name
+
+    return run_name(scenario.load(BASE), overrides)
+
+
 def one_line_error(capsys, needle: str) -> str:
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "Traceback" not in err and needle in err, err
@@ -351,7 +358,7 @@ def test_sigint_during_a_pool_sweep_keeps_complete_runs_only_and_stops_the_worke
     assert err.strip().count("\n") == 0 and "resume" in err and "Traceback" not in err, err
     assert not (out / "sw" / "summary.csv").exists(), "finished before the interrupt"
     # The workers were stopped, not left to finish their runs; what is there is complete.
-    assert complete() == done_at_interrupt == {"oh1994_two_link__duration=0.5"} and hidden(runs) == []
+    assert complete() == done_at_interrupt == {rname({"sim.duration": 0.5})} and hidden(runs) == []
     for d in runs.iterdir():
         assert outputs.verify_manifest(d, sweep.RUN_FILES) is None, d
     _wait_for(lambda: not _alive(workers), 15)
@@ -400,7 +407,7 @@ def test_sigint_while_writing_exits_130_with_one_line_and_leaves_nothing_half_wr
     elif command == "report":
         assert main(["run", *short, "--no-recording", "--out", str(out)]) == 0
         capsys.readouterr()
-        out = out / "oh1994_two_link__duration=0.3"
+        out = out / rname({"sim.duration": 0.3})
         _interrupt(monkeypatch, report, "_save", after=2)
         argv = ["report", str(out)]
     elif command == "design":
@@ -502,7 +509,7 @@ def test_a_write_failure_is_one_line_and_keeps_the_previous_run(tmp_path, monkey
     argv = ["run", "--duration", "0.2", "--out", str(out)]
     assert main(argv) == 0
     capsys.readouterr()
-    run_dir = out / "oh1994_two_link__duration=0.2"
+    run_dir = out / rname({"sim.duration": 0.2})
     before = tree(out)
     if fault == "disk_full":
         monkeypatch.setattr(Trajectory, "save", _enospc)
@@ -603,7 +610,7 @@ def test_a_log_that_cannot_fit_in_memory_is_refused_with_the_size(tmp_path, caps
 def test_report_on_damaged_inputs_is_one_line_and_writes_nothing(tmp_path, capsys):
     assert main(["run", "--duration", "0.1", "--no-recording", "--out", str(tmp_path)]) == 0
     capsys.readouterr()
-    run_dir = tmp_path / "oh1994_two_link__duration=0.1"
+    run_dir = tmp_path / rname({"sim.duration": 0.1})
     npz = run_dir / "trajectory.npz"
     npz.write_bytes(npz.read_bytes()[:1000])
     assert main(["report", str(run_dir)]) == 2
@@ -689,7 +696,7 @@ def test_a_negative_window_reaches_the_validator(tmp_path, capsys):
 def test_report_does_not_replace_a_run_or_a_users_directory_with_figures(tmp_path, capsys):
     assert main(["run", "--duration", "0.1", "--no-recording", "--out", str(tmp_path)]) == 0
     capsys.readouterr()
-    run_dir = tmp_path / "oh1994_two_link__duration=0.1"
+    run_dir = tmp_path / rname({"sim.duration": 0.1})
     mine = tmp_path / "pictures"
     mine.mkdir()
     (mine / "holiday.jpg").write_bytes(b"jpeg")
@@ -706,12 +713,12 @@ def test_a_sweep_and_a_run_of_the_same_name_land_in_different_directories(tmp_pa
     # A sweep never shares a directory with a single run: runs go to OUT/<name>/, sweeps to OUT/sweeps/<name>/.
     assert main(["run", "--duration", "0.05", "--no-recording", "--out", str(tmp_path)]) == 0
     capsys.readouterr()
-    run_dir = tmp_path / "oh1994_two_link__duration=0.05"
+    run_dir = tmp_path / rname({"sim.duration": 0.05})
     before = tree(run_dir)
     assert main(["sweep", str(BASE), "--grid", "plant.payload=0,1", "--set", "sim.duration=0.05", "--out",
-                 str(tmp_path), "--name", "oh1994_two_link__duration=0.05", "--quiet"]) == 0
+                 str(tmp_path), "--name", rname({"sim.duration": 0.05}), "--quiet"]) == 0
     assert tree(run_dir) == before
-    assert (tmp_path / "sweeps" / "oh1994_two_link__duration=0.05" / "summary.csv").is_file()
+    assert (tmp_path / "sweeps" / rname({"sim.duration": 0.05}) / "summary.csv").is_file()
     # A run may not take the sweeps' folder name.
     f = tmp_path / "s.toml"
     f.write_text('name = "sweeps"\n[sim]\nduration = 0.05\n')
@@ -750,4 +757,580 @@ def test_stdout_closed_early_is_not_a_traceback(tmp_path):
     finally:
         os.close(w)
     assert proc.returncode == 141 and proc.stderr == "", proc.stderr
-    assert outputs.verify_manifest(tmp_path / "oh1994_two_link__duration=0.05") is None  # the run is kept
+    assert outputs.verify_manifest(tmp_path / rname({"sim.duration": 0.05})) is None  # the run is kept
+
+
+# =========================================================================== issue 23: no file outside touched
+# through a link or a manifest, no experiment replaced by a name clash, every controller stoppable, every input
+# refused before it costs memory. Each test names its case; each fails on the code before the fix (checked).
+
+FAST = ["--set", "sim.duration=0.05", "--no-recording"]
+
+
+def _sweep_argv(out: Path, *extra: str) -> list[str]:
+    return ["sweep", str(BASE), "--grid", "plant.payload=0,1.2", "--keep", "metrics", "--set", "sim.duration=0.05",
+            "--parallel", "1", "--quiet", "--out", str(out), *extra]
+
+
+@pytest.mark.parametrize("link", ["symlink", "hardlink"])
+def test_the_sweep_lock_is_never_written_through_a_link(tmp_path, capsys, link):
+    notes = tmp_path / "notes.txt"
+    notes.write_text("my notes\n")
+    d = tmp_path / "out" / "sweeps" / "keep"
+    d.mkdir(parents=True)
+    (os.symlink if link == "symlink" else os.link)(notes, d / sweep.LOCK_NAME)
+    assert main(_sweep_argv(tmp_path / "out", "--name", "keep")) == 2
+    one_line_error(capsys, sweep.LOCK_NAME)
+    assert notes.read_text() == "my notes\n" and sorted(os.listdir(d)) == [sweep.LOCK_NAME]
+
+
+@pytest.mark.parametrize("where", ["runs", "sweeps"])
+def test_a_sweep_never_writes_through_a_linked_runs_or_sweeps_directory(tmp_path, capsys, where):
+    user = tmp_path / "userdir"
+    user.mkdir()
+    out = tmp_path / "out"
+    if where == "runs":
+        (out / "sweeps" / "keep").mkdir(parents=True)
+        os.symlink(user, out / "sweeps" / "keep" / "runs")
+    else:
+        out.mkdir()
+        os.symlink(user, out / "sweeps")
+    assert main(_sweep_argv(out, "--name", "keep")) == 2
+    one_line_error(capsys, "symbolic link")
+    assert list(user.iterdir()) == []
+
+
+def test_resume_never_opens_a_manifest_entry_outside_the_run(tmp_path):
+    run_dir = tmp_path / "out" / "r"
+    with outputs.atomic_dir(tmp_path / "out", "r") as tmp:
+        (tmp / "metrics.json").write_text("{}")
+    outside = tmp_path / "secret.txt"
+    outside.write_text("not the run's")
+    digest = hashlib.sha256(outside.read_bytes()).hexdigest()
+    m = json.loads((run_dir / "manifest.json").read_text())
+    # Entries that resolve outside, with the outside file's real size and hash: the old check opened and
+    # hashed them, and found the run "complete".
+    for rel in ("../../secret.txt", str(outside), "./../../secret.txt", "a/../../../secret.txt"):
+        bad = {**m, "files": {**m["files"], rel: {"bytes": outside.stat().st_size, "sha256": digest}}}
+        (run_dir / "manifest.json").write_text(json.dumps(bad))
+        assert "not a plain path" in (outputs.verify_manifest(run_dir) or ""), rel
+    # A link planted in the run, pointing outside, with the right size and hash: not followed either.
+    (run_dir / "manifest.json").write_text(json.dumps(m))
+    (run_dir / "metrics.json").unlink()
+    os.symlink(outside, run_dir / "metrics.json")
+    m["files"]["metrics.json"] = {"bytes": outside.stat().st_size, "sha256": digest}
+    (run_dir / "manifest.json").write_text(json.dumps(m))
+    assert "symbolic link" in (outputs.verify_manifest(run_dir) or "")
+
+
+def test_a_rerun_never_deletes_a_users_file_in_the_runs_figures(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", *FAST, "--out", str(out)]) == 0
+    run_dir = out / rname({"sim.duration": 0.05})
+    assert main(["report", str(run_dir)]) == 0
+    (run_dir / "figures" / "my_notes.txt").write_text("x")
+    capsys.readouterr()
+    before = tree(out)
+    assert main(["run", *FAST, "--out", str(out)]) == 2
+    one_line_error(capsys, "figures/my_notes.txt")
+    assert tree(out) == before
+
+
+def test_a_killed_reports_temporary_and_the_default_export_are_the_tools_own(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", *FAST, "--out", str(out)]) == 0
+    run_dir = out / rname({"sim.duration": 0.05})
+    # kill -9 of `report` leaves its temporary figure directory in the run directory.
+    (run_dir / f".figures.tmp-{outputs._HOST}-999999999-0123abcd").mkdir()
+    (run_dir / f".figures.tmp-{outputs._HOST}-999999999-0123abcd" / "fig.png").write_bytes(b"png")
+    assert main(["export", str(run_dir)]) == 0  # writes RUN/trajectory.csv
+    assert main(["run", *FAST, "--out", str(out)]) == 0
+    assert sorted(p.name for p in run_dir.iterdir()) == ["manifest.json", "metrics.json", "scenario.json",
+                                                           "trajectory.npz"]
+    # A user's edit makes the export the user's: then it is left alone.
+    assert main(["export", str(run_dir)]) == 0
+    with open(run_dir / "trajectory.csv", "a") as f:
+        f.write("# my note\n")
+    capsys.readouterr()
+    assert main(["run", *FAST, "--out", str(out)]) == 2
+    one_line_error(capsys, "trajectory.csv")
+
+
+def test_names_of_different_experiments_never_collide():
+    from vsc_robot.run import run_name
+
+    s = scenario.load(BASE)
+    pairs = [({"plant.payload": 0.6}, {"nominal.payload": 0.6}),
+             ({"estimator.eps": 0.005000001}, {"estimator.eps": 0.005000004}),
+             ({"sim.window": [0.1] * 80}, {"sim.window": [0.1] * 81})]
+    for a, b in pairs:
+        na, nb = run_name(s, a), run_name(s, b)
+        assert na != nb and outputs.is_safe_name(na) and outputs.is_safe_name(nb), (na, nb)
+    assert run_name(s, {"plant.payload": 0.6}).startswith("oh1994_two_link__payload=0.6-")
+    assert run_name(s) == "oh1994_two_link"  # the README's `vsc-robot run` writes runs/oh1994_two_link/
+
+
+def test_two_eps_that_print_alike_keep_two_runs(tmp_path, capsys):
+    for eps in ("0.005000001", "0.005000004"):
+        assert main(["run", *FAST, "--eps", eps, "--out", str(tmp_path)]) == 0
+    assert len([p for p in tmp_path.iterdir() if "eps=0.005" in p.name]) == 2
+
+
+def test_the_readmes_two_command_line_sweeps_keep_both_results(tmp_path, capsys):
+    first = [*_sweep_argv(tmp_path)]
+    second = ["sweep", str(BASE), "--grid", "estimator.eps=0.02,0.01", "--keep", "metrics", "--set",
+              "sim.duration=0.05", "--parallel", "1", "--quiet", "--out", str(tmp_path)]
+    third = [*_sweep_argv(tmp_path), "--set", "sensor.noise_std=1e-3"]  # same grid, another --set
+    for argv in (first, second, third):
+        assert main(argv) == 0
+    dirs = sorted((tmp_path / "sweeps").iterdir())
+    assert len(dirs) == 3 and all((d / "summary.csv").is_file() for d in dirs), dirs
+    assert all(d.name.startswith("oh1994_two_link__") for d in dirs)
+    assert main(first) == 0 and "2 reused" in capsys.readouterr().out  # the same command resumes its own
+
+
+def test_another_configuration_into_a_named_sweep_directory_is_refused_naming_name(tmp_path, capsys):
+    assert main(_sweep_argv(tmp_path, "--name", "mine")) == 0
+    d = tmp_path / "sweeps" / "mine"
+    before = tree(d)
+    capsys.readouterr()
+    for extra in (["--set", "sensor.noise_std=1e-3"], ["--set", "sim.window=[0,0.04]"]):
+        assert main([*_sweep_argv(tmp_path, "--name", "mine"), *extra]) == 2
+        one_line_error(capsys, "--name")
+    assert main(["sweep", str(BASE), "--grid", "plant.payload=0,0.6", "--keep", "metrics", "--set",
+                 "sim.duration=0.05", "--parallel", "1", "--quiet", "--out", str(tmp_path), "--name", "mine"]) == 2
+    one_line_error(capsys, "grid")
+    assert tree(d) == before
+    cfg = json.loads((d / "sweep.json").read_text())["config"]
+    assert cfg["grid"] == [["plant.payload", [0.0, 1.2]]] and cfg["scenario"]["sim"]["duration"] == 0.05
+
+
+CONTROLLER = """
+import numpy as np
+def make(scenario):
+    return lambda t, q_meas: np.zeros(len(q_meas))
+"""
+
+
+def test_two_controllers_named_make_in_different_files_keep_two_run_directories(tmp_path, capsys):
+    for f in ("a.py", "b.py"):
+        (tmp_path / f).write_text(CONTROLLER)
+        assert main(["run", *FAST, "--controller", str(tmp_path / f) + ":make", "--out", str(tmp_path / "o")]) == 0
+    names = sorted(p.name for p in (tmp_path / "o").iterdir())
+    assert len(names) == 2 and "controller=a.make" in names[0] and "controller=b.make" in names[1], names
+
+
+def test_advise_never_replaces_a_users_file_nor_writes_into_a_run_directory(tmp_path, capsys):
+    from vsc_robot import advise
+
+    argv = ["advise", "--duration", "0.05", "--window", "0,0.05", "--points", "2", "--parallel", "1", "--quiet"]
+    d = advise.plan_advice(BASE, {}, out_root=tmp_path, duration=0.05, window=(0.0, 0.05), points=2).out_dir
+    d.mkdir()
+    (d / "advice.json").write_text('{"mine": true}')
+    assert main([*argv, "--out", str(tmp_path)]) == 2
+    one_line_error(capsys, "advice.json")
+    assert (d / "advice.json").read_text() == '{"mine": true}' and sorted(os.listdir(d)) == ["advice.json"]
+    shutil.rmtree(d)
+    # A run directory of the same name (a scenario named advise_...): left alone, not written into.
+    f = scenario_file(tmp_path, f'name = "{d.name}"\n[sim]\nduration = 0.05\n')
+    assert main(["run", str(f), "--no-recording", "--out", str(tmp_path)]) == 0
+    before = tree(d)
+    capsys.readouterr()
+    assert main([*argv, "--out", str(tmp_path)]) == 2
+    one_line_error(capsys, "run output")
+    assert tree(d) == before
+
+
+SECRET = "root:x:0:0:SECRET-LINE-do-not-print:/root:/bin/bash"
+
+
+@pytest.mark.parametrize("kind", ["text", "etc_passwd", "fifo", "dev_zero", "numbers"])
+def test_a_scenarios_path_file_is_read_only_if_regular_and_no_error_quotes_it(tmp_path, capsys, kind):
+    target = {"etc_passwd": "/etc/passwd", "dev_zero": "/dev/zero"}.get(kind, str(tmp_path / "t.csv"))
+    if kind == "text":
+        Path(target).write_text(f"t,q1,q2\n{SECRET}\n0,1,2\n")
+    elif kind == "numbers":
+        Path(target).write_text("t,q1,q2\n0,1,2\n0.5,1,2\n0.25,3.1415926,2\n")  # times not increasing
+    elif kind == "fifo":
+        os.mkfifo(target)
+    f = scenario_file(tmp_path, f'name = "pf"\n[path]\nkind = "spline"\nfile = "{target}"\n[sim]\nduration = 0.05\n')
+    t0 = time.monotonic()
+    assert main(["run", str(f), "--no-recording", "--out", str(tmp_path / "o")]) == 2
+    err = one_line_error(capsys, "path.file")
+    assert time.monotonic() - t0 < 10  # a FIFO or /dev/zero is refused by its type, never read
+    assert "SECRET" not in err and "root:" not in err and "3.1415926" not in err and "/bin/bash" not in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_wall_timeout_stops_a_stuck_compiled_controller(tmp_path, capsys):
+    (tmp_path / "stuck.py").write_text(STUCK)
+    t0 = time.monotonic()
+    assert main(["run", *FAST, "--set", "sim.duration=0.3", "--controller", f"{tmp_path / 'stuck.py'}:make",
+                 "--wall-timeout", "2", "--out", str(tmp_path / "o")]) == 2
+    one_line_error(capsys, "--wall-timeout")
+    assert time.monotonic() - t0 < 30
+    assert not (tmp_path / "o").exists() or list((tmp_path / "o").iterdir()) == []
+    assert main(["run", *FAST, "--wall-timeout", "0", "--out", str(tmp_path / "o")]) == 2
+    one_line_error(capsys, "--wall-timeout")
+
+
+STUCK = """
+import numba, numpy as np
+
+@numba.njit
+def spin(x):
+    i = 0
+    while x > 0:  # forever, in compiled code: no bytecode runs, no Python signal handler either
+        i += 1
+        if i < 0:
+            x = -x
+    return x
+
+def make(scenario):
+    def controller(t, q_meas):
+        if t > 0.005:
+            spin(1.0)
+        return np.zeros(len(q_meas))
+    return controller
+
+def swallow(scenario):
+    def controller(t, q_meas):
+        while True:
+            try:
+                time_passes = sum(range(1000))
+            except BaseException:  # swallows KeyboardInterrupt too
+                pass
+    return controller
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["run", "sweep"])
+@pytest.mark.parametrize("how", ["SIGINT", "SIGTERM"])
+def test_an_interrupt_ends_a_run_or_sweep_with_a_stuck_controller_within_10_s(tmp_path, command, how):
+    (tmp_path / "stuck.py").write_text(STUCK)
+    spec = f"{tmp_path / 'stuck.py'}:" + ("make" if command == "run" else "swallow")
+    argv = [*CLI, command, str(BASE), "--set", "sim.duration=0.3", "--no-recording", "--controller", spec, "--out",
+            str(tmp_path / "o")]
+    if command == "sweep":
+        argv += ["--grid", "plant.payload=0,0.6,1.2", "--parallel", "2", "--quiet"]
+    proc = subprocess.Popen(argv, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    time.sleep(12)  # imported, compiled the user's kernel, stuck
+    assert proc.poll() is None, proc.communicate()
+    family = _descendants(proc.pid) + [proc.pid]
+    t0 = time.monotonic()
+    os.killpg(proc.pid, getattr(signal, how))  # a terminal's Ctrl-C reaches the whole group
+    _, err = proc.communicate(timeout=30)
+    assert time.monotonic() - t0 < 10, err
+    assert proc.returncode == (130 if how == "SIGINT" else 143), err
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+    _wait_for(lambda: not _alive(family), 5)
+    assert not _alive(family)
+
+
+@pytest.mark.slow
+def test_three_ctrl_c_during_a_sweep_print_one_line(tmp_path):
+    proc = subprocess.Popen([*CLI, "sweep", str(BASE), "--grid", "sim.duration=20,20.5,21,21.5", "--batch", "1",
+                             "--parallel", "2", "--no-recording", "--quiet", "--out", str(tmp_path), "--name", "sw"],
+                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    time.sleep(8)
+    for _ in range(3):
+        os.killpg(proc.pid, signal.SIGINT)
+        time.sleep(0.03)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130 and "Exception ignored" not in err and "Traceback" not in err, err
+    assert err.strip().count("\n") == 0, err
+
+
+@pytest.mark.parametrize("argv", [
+    ["advise", "--duration", "50000"],
+    ["compare-ch2", "--set", "sim.duration=50000"],
+    ["run", "--duration", "50000"],
+    ["sweep", "--grid", "sim.duration=50000,1", "--parallel", "1"],
+])
+def test_every_command_checks_memory_before_it_allocates(tmp_path, capsys, argv):
+    t0 = time.monotonic()
+    assert main([*argv, "--out", str(tmp_path / "o")]) == 2
+    one_line_error(capsys, "sim.duration")
+    assert time.monotonic() - t0 < 30 and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["--set", "estimator.eps=5e-324"], "estimator.eps"),
+    (["--set", "estimator.alpha1=1e200"], "estimator.alpha1"),
+    (["--set", "estimator.alpha2=1e300"], "estimator.alpha2"),
+    (["--duration", "1e308"], "sim.duration"),
+    (["--set", "sim.duration=1e308"], "sim.duration"),
+])
+@pytest.mark.parametrize("command", ["run", "sweep"])
+def test_extreme_values_are_refused_before_any_arithmetic_overflows(tmp_path, capsys, argv, field, command):
+    extra = ["--grid", "plant.payload=0,1", "--parallel", "1"] if command == "sweep" else []
+    assert main([command, *argv, *extra, "--out", str(tmp_path / "o")]) == 2
+    one_line_error(capsys, field)
+
+
+def test_extreme_values_through_a_grid_and_the_environment_are_refused(tmp_path, capsys):
+    from vsc_robot.env import TrackingEnv
+
+    assert main(["sweep", "--grid", "sim.duration=1e308,1", "--out", str(tmp_path)]) == 2
+    one_line_error(capsys, "sim.duration")
+    with pytest.raises(ScenarioError, match="sim.duration"):
+        TrackingEnv("oh1994_two_link", overrides={"sim.duration": 1e308})
+
+
+def test_an_e0_with_a_million_entries_is_blamed_on_initial_e0(tmp_path, capsys):
+    f = scenario_file(tmp_path, 'name = "e0"\n[initial]\ne0 = [' + ",".join(["0.0"] * 1_000_000) + "]\n")
+    assert main(["run", str(f), "--out", str(tmp_path / "o")]) == 2
+    one_line_error(capsys, "initial.e0")
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("name = 'd'\n[" + ".".join(["a"] * 3000) + "]\nx = 1\n", "nested too deeply"),
+    ("name = 'd'\nx = " + "{a = " * 5000 + "1" + "}" * 5000 + "\n", "nested too deeply"),
+    ("name = 'd'\nx = " + "[" * 5000 + "]" * 5000 + "\n", "nested too deeply"),
+])
+def test_deep_toml_nesting_is_one_line(tmp_path, capsys, text, needle):
+    assert main(["run", str(scenario_file(tmp_path, text)), "--out", str(tmp_path / "o")]) == 2
+    one_line_error(capsys, needle)
+
+
+def test_a_value_where_a_table_belongs_and_an_override_below_it_is_one_line(tmp_path, capsys):
+    f = scenario_file(tmp_path, "name = 'p'\nplant = 5\n")
+    assert main(["run", str(f), "--set", "plant.payload=1", "--out", str(tmp_path / "o")]) == 2
+    one_line_error(capsys, "plant")
+    assert main(["run", "--set", "plant.payload=" + "[" * 3000 + "]" * 3000, "--out", str(tmp_path / "o")]) == 2
+    one_line_error(capsys, "nested too deeply")
+
+
+BAD_PROTOCOL = """
+import sys
+import numpy as np
+
+class Base:
+    def __call__(self, t, q_meas):
+        return np.zeros(len(q_meas))
+
+class SignalsText(Base):
+    signal_names = ("s",)
+    signals = "abc"
+
+class SignalsMissing(Base):
+    signal_names = ("s",)
+
+class NamesText(Base):
+    signal_names = "abc"
+
+class InfoFive(Base):
+    signal_info = 5
+
+class Raising:
+    def __array__(self, *args, **kwargs):
+        raise RuntimeError("no array today")
+
+class ArrayRaises(Base):
+    def __call__(self, t, q_meas):
+        return Raising()
+
+class Exits(Base):
+    def __call__(self, t, q_meas):
+        sys.exit(0)
+
+def exits_in_factory(scenario):
+    sys.exit(0)
+"""
+
+
+@pytest.mark.parametrize("name, needle", [
+    ("SignalsText", "controller.signals"), ("SignalsMissing", "controller.signals"),
+    ("NamesText", "controller.signal_names"), ("InfoFive", "controller.signal_info"),
+    ("ArrayRaises", "RuntimeError"), ("Exits", "sys.exit(0)"), ("exits_in_factory", "sys.exit(0)")])
+def test_a_controller_that_breaks_the_protocol_or_exits_is_one_line_exit_2(tmp_path, capsys, name, needle):
+    (tmp_path / "bad.py").write_text(BAD_PROTOCOL)
+    spec = f"{tmp_path / 'bad.py'}:{name}"
+    assert main(["run", *FAST, "--controller", spec, "--out", str(tmp_path / "o")]) == 2
+    one_line_error(capsys, needle)
+    assert not (tmp_path / "o").exists() or list((tmp_path / "o").iterdir()) == []
+    if name == "Exits":  # a sweep records it as a failed run and exits 1, never 0
+        assert main(["sweep", "--grid", "plant.payload=0,1", *FAST, "--controller", spec, "--parallel", "1",
+                     "--quiet", "--out", str(tmp_path / "o")]) == 1
+        assert "sys.exit(0)" in capsys.readouterr().out
+
+
+def test_a_bad_dask_scheduler_address_is_one_line_at_once(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    t0 = time.monotonic()
+    assert main([*_sweep_argv(tmp_path), "--executor", "dask", "--scheduler", "tcp://127.0.0.1:notaport"]) == 2
+    one_line_error(capsys, "--scheduler")
+    assert time.monotonic() - t0 < 10 and not (tmp_path / "sweeps").exists()
+
+
+def test_a_benchmark_with_failed_rows_exits_1(tmp_path, monkeypatch, capsys):
+    from vsc_robot import benchmark
+
+    def one_failed(*args, **kwargs):
+        d = tmp_path / "b"
+        d.mkdir(exist_ok=True)
+        (d / "benchmark.md").write_text("table\n")
+        return {"name": "b", "directory": str(d), "runs": 2, "executed": 2, "reused": 0, "failed": 1,
+                "wall_time_s": 1.0, "run_steps": 10, "us_per_run_step": 1.0, "bare_mj_step_us": 1.0,
+                "ratio_to_bare": 1.0}
+
+    monkeypatch.setattr(benchmark, "benchmark", one_failed)
+    assert main(["benchmark", "--out", str(tmp_path)]) == 1
+
+
+def test_an_old_run_that_cannot_be_removed_is_said_truly_the_new_one_is_published(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "out"
+    assert main(["run", *FAST, "--out", str(out)]) == 0
+    run_dir = out / rname({"sim.duration": 0.05})
+    first = (run_dir / "metrics.json").read_text()
+    real = outputs._remove_owned
+
+    def immutable(path, root):  # as `chattr +i trajectory.npz` makes the old run's removal fail
+        if ".tmp-" in path.name or ".old-" in path.name:
+            raise PermissionError(errno.EPERM, "Operation not permitted", str(path / "trajectory.npz"))
+        real(path, root)
+
+    monkeypatch.setattr(outputs, "_remove_owned", immutable)
+    capsys.readouterr()
+    assert main(["run", *FAST, "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "new result is in place" in err and "nothing was replaced" not in err, err
+    assert outputs.verify_manifest(run_dir) is None and (run_dir / "metrics.json").read_text() == first
+
+
+def test_keep_metrics_is_not_refused_for_a_trajectory_it_does_not_keep(tmp_path, monkeypatch, capsys):
+    from collections import namedtuple
+
+    real = shutil.disk_usage
+    usage = namedtuple("usage", "total used free")
+
+    def small_disk(path):
+        u = real(path)
+        return usage(u.total, u.total - 200 * 1024, 200 * 1024)  # 200 KiB free: a trajectory needs ~800
+
+    monkeypatch.setattr(shutil, "disk_usage", small_disk)
+    argv = ["sweep", str(BASE), "--grid", "plant.payload=0,1.2", "--keep", "metrics", "--set", "sim.duration=0.5",
+            "--parallel", "1", "--quiet", "--out", str(tmp_path), "--name", "m"]
+    assert main(argv) == 0, capsys.readouterr()
+    assert main(["run", "--duration", "0.5", "--out", str(tmp_path), "--no-recording"]) == 2  # one that keeps it
+    one_line_error(capsys, "trajectory")
+
+
+def test_rerun_native_log_lines_are_held_back_before_a_recording_error(tmp_path, capfd):
+    with pytest.raises(OutputError, match="recording.rrd: the Rerun recording could not be written"):
+        with outputs.recording_errors(tmp_path / "recording.rrd"):
+            os.write(2, b"[2026-12-21T10:00:00Z ERROR re_log] No space left on device (os error 28)\n")
+            raise RuntimeError("File-writer thread shut down prematurely")
+    assert "re_log" not in capfd.readouterr().err
+    with outputs.recording_errors(tmp_path / "recording.rrd"):  # a success passes the lines on
+        os.write(2, b"[native] a warning worth reading\n")
+    assert "a warning worth reading" in capfd.readouterr().err
+
+
+def test_a_full_disk_while_writing_a_sweep_or_benchmark_recording_is_one_line(tmp_path, monkeypatch):
+    import rerun as rr
+
+    from vsc_robot import recording
+
+    def dead(self, *args, **kwargs):
+        raise RuntimeError("File-writer thread shut down prematurely")
+
+    monkeypatch.setattr(rr.RecordingStream, "flush", dead)
+    traj = sweep_traj()
+    with pytest.raises(OutputError, match="benchmark.rrd: the Rerun recording could not be written"):
+        recording.write_sweep_recording(tmp_path / f".benchmark.rrd.tmp-{outputs._HOST}-1-0123abcd.rrd",
+                                        [("a", traj, {})], name="b")
+
+
+def sweep_traj() -> Trajectory:
+    from vsc_robot.run import simulate_scenario
+
+    return simulate_scenario(scenario.load(BASE, {"sim.duration": 0.05}))
+
+
+def test_a_truncated_kernel_cache_is_discarded_and_rebuilt_with_one_line(tmp_path, capfd):
+    import vsc_robot  # noqa: F401 - installs the guard
+    from numba.core import caching
+
+    f = caching.IndexDataCacheFile(str(tmp_path), "kernel-f", "stamp")
+    f.save("key", ("some", "compiled", "data" * 1000))
+    nbc = next(tmp_path.glob("*.nbc"))
+    nbc.write_bytes(nbc.read_bytes()[:50])  # truncated, as a full disk or a kill leaves it
+    assert f.load("key") is None  # a cache miss: numba compiles the kernel again and saves it
+    err = capfd.readouterr().err
+    assert err.count("\n") == 1 and "damaged" in err and str(nbc) in err, err
+    assert not nbc.exists()
+    (tmp_path / "kernel-f.nbi").write_bytes(b"\x80\x04garbage")  # a damaged index too
+    assert f.load("key") is None
+
+
+def test_a_full_kernel_cache_names_the_directory_and_the_run_goes_on(tmp_path, monkeypatch, capfd):
+    import numba
+    from numba.core import caching
+
+    import vsc_robot  # noqa: F401
+
+    def full(self, name, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(caching.IndexDataCacheFile, "_save_data", full)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))
+    from numba.core import config
+
+    config.reload_config()
+    try:
+        @numba.njit(cache=True)
+        def twice(x):
+            return 2 * x
+
+        assert twice(21) == 42
+    finally:
+        monkeypatch.undo()
+        config.reload_config()
+    err = capfd.readouterr().err
+    assert "cannot save compiled kernels to" in err and str(tmp_path / "cache") in err, err
+
+
+def test_chattr_immutable_trajectory_rerun_tells_the_truth(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", *FAST, "--out", str(out)]) == 0
+    npz = out / rname({"sim.duration": 0.05}) / "trajectory.npz"
+    if subprocess.run(["chattr", "+i", str(npz)], capture_output=True).returncode != 0:
+        pytest.skip("chattr +i is not permitted here")
+    try:
+        capsys.readouterr()
+        assert main(["run", *FAST, "--out", str(out)]) == 0  # published: the new run is in place
+        err = capsys.readouterr().err
+        assert "new result is in place" in err and "could not be removed" in err, err
+        assert outputs.verify_manifest(npz.parent) is None
+    finally:
+        for p in out.rglob("trajectory.npz"):
+            subprocess.run(["chattr", "-i", str(p)], capture_output=True)
+
+
+@pytest.fixture
+def tiny_disk(tmp_path):
+    """A 192 KiB tmpfs: a real full disk (skipped where mounting is not permitted)."""
+    mnt = tmp_path / "tiny"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=192k", "tmpfs", str(mnt)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def test_a_really_full_disk_is_one_line_without_rerun_log_lines(tiny_disk):
+    proc = subprocess.run([*CLI, "run", "--duration", "0.4", "--out", str(tiny_disk / "o")], env=ENV,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    err = proc.stderr.strip()
+    assert err.count("\n") == 0 and err.startswith("vsc-robot: error:") and ("No space" in err or "disk" in err), err
+    assert "re_log" not in err and "ERROR" not in err, err
+    run_dir = tiny_disk / "o" / rname({"sim.duration": 0.4})
+    assert not run_dir.exists() and hidden(tiny_disk / "o") == []

@@ -319,8 +319,14 @@ def plan_advice(source: str | Path, overrides: dict | None = None, *, out_root: 
         if len(set(mu)) != len(mu):
             raise ScenarioError(f"--mu-values: duplicate values {list(mu)}")
     eps = tuple(eps_grid(s.control_dt, points, eps_max, eps_min))
+    from vsc_robot import preflight
+
+    # build tabulates the path and every run logs as much: checked against memory before either allocates.
+    preflight.check_memory(s.sim.duration, s.control_dt, len(s.initial.e0) // 2 or 1)
     build.build(s)  # a design or dimension error stops here, before anything is written
-    return AdvisePlan(str(source), s, overrides, eps, mu, Path(out_root) / f"advise_{run_name(s, named)}")
+    out_dir = Path(out_root) / f"advise_{run_name(s, named)}"
+    check_advice_dir(out_dir)
+    return AdvisePlan(str(source), s, overrides, eps, mu, out_dir)
 
 
 def _row(o, eps: float, mu: float | None, run_dir: Path, window: tuple[float, float]) -> dict:
@@ -547,11 +553,29 @@ def _atomic(path: Path, write: Callable[[Path], None]) -> None:
         write(tmp)
 
 
+#: The files the advisor writes into its directory (recorded in its manifest.json, kind "advise").
+ADVICE_FILES = ("advice.json", "error_vs_eps.png")
+
+
+def check_advice_dir(out_dir: Path) -> None:
+    """Refuses (one line, nothing written) an advice directory that is not the advisor's: a link, a run's
+    directory of the same name, or one holding an advice.json / error_vs_eps.png vsc-robot did not write
+    (or that was edited since): the advisor replaces only its own files."""
+    from vsc_robot import outputs
+
+    outputs.check_own_files(out_dir, ADVICE_FILES, kind="advise")
+
+
 def write_advice(out_dir: Path, advice: dict) -> None:
-    """advice.json and error_vs_eps.png in ``out_dir``, each written under a temporary name and renamed."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+    """advice.json and error_vs_eps.png in ``out_dir``, each written under a temporary name and renamed, then
+    recorded as the advisor's (``manifest.json``, kind "advise")."""
+    from vsc_robot import outputs
+
+    check_advice_dir(out_dir)
+    outputs.make_dirs(out_dir)
     _atomic(out_dir / "advice.json", lambda p: p.write_text(json.dumps(advice, indent=2, allow_nan=False)))
     _atomic(out_dir / "error_vs_eps.png", lambda p: plot_advice(advice, p))
+    outputs.record_own_files(out_dir, ADVICE_FILES, kind="advise")
 
 
 def plot_advice(advice: dict, path: Path) -> None:

@@ -38,3 +38,8 @@ class OutputError(VscRobotError, OSError):
 
 class Terminated(KeyboardInterrupt):
     """SIGTERM, raised like SIGINT's KeyboardInterrupt so that the same clean-up runs (exit 143)."""
+
+
+class WallTimeout(ControllerError):
+    """A run went past its wall-clock budget (``--wall-timeout``) and its process was stopped; nothing of it
+    was written."""

@@ -44,7 +44,9 @@ import shlex
 import shutil
 import signal
 import socket
+import stat
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -96,6 +98,112 @@ def _check_component(root: Path, name: str, strict: bool) -> Path:
         rule = NAME_RULE if strict else "one path component, not '.' or '..'"
         raise OutputError(f"{root}/{name}: the name {name!r} is not {rule}; nothing was written")
     return root / name
+
+
+# --------------------------------------------------------------------------- opens that follow no link
+
+#: Largest manifest read (a run's lists a few files; a sweep's many runs each have their own).
+MAX_MANIFEST_BYTES = 16 << 20
+
+
+def safe_relpath(rel: object) -> bool:
+    """True if ``rel`` is a relative path of plain components ('/'-separated; no '', '.', '..', NUL, backslash):
+    what a manifest entry may name (anything else could lead out of the directory)."""
+    if not isinstance(rel, str) or not rel or rel.startswith("/") or "\0" in rel or "\\" in rel:
+        return False
+    return all(part not in ("", ".", "..") for part in rel.split("/"))
+
+
+def check_own_path(root: str | Path, path: str | Path) -> Path:
+    """Refuses a path vsc-robot derived below ``root`` (a sweep's ``runs``, a lock, a figure directory) if any
+    existing component from ``root`` down is a symbolic link, or a parent is not a directory: writing through
+    it would land outside the output directory. ``root`` itself is the user's choice and may be a link.
+
+    Returns:
+        ``path`` as a Path. Raises OutputError naming the link.
+    """
+    root, path = Path(root), Path(path)
+    try:
+        rel = path.relative_to(root)
+    except ValueError:
+        raise OutputError(f"{path}: not inside {root}; vsc-robot writes only below its output directory") from None
+    cur = root
+    for i, part in enumerate(rel.parts):
+        if part in ("", ".", ".."):
+            raise OutputError(f"{path}: '{part}' in a path vsc-robot derived; refusing it")
+        cur = cur / part
+        try:
+            st = os.lstat(cur)
+        except FileNotFoundError:
+            return path  # created later, by a mkdir that follows no link
+        except OSError as exc:
+            raise OutputError(f"{cur}: {describe_os_error(exc)}") from None
+        if stat.S_ISLNK(st.st_mode):
+            raise OutputError(f"{cur}: is a symbolic link; vsc-robot does not follow links inside its output "
+                              "directory (it could lead outside); it is left alone: remove it or choose another --out")
+        if i < len(rel.parts) - 1 and not stat.S_ISDIR(st.st_mode):
+            raise OutputError(f"{cur}: is not a directory; it is left alone (choose another --out or --name)")
+    return path
+
+
+def _open_below(directory: Path, rel: str) -> int:
+    """A read-only descriptor of the regular file ``directory/rel``, opened component by component with
+    ``O_NOFOLLOW`` relative to directory descriptors: no link is followed, nothing outside is reached.
+    Raises OSError (ELOOP for a link, EINVAL for a bad name or a file that is not regular)."""
+    if not safe_relpath(rel):
+        raise OSError(errno.EINVAL, "not a plain relative path", rel)
+    parts = rel.split("/")
+    dfd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    try:
+        for part in parts[:-1]:
+            nfd = os.open(part, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=dfd)
+            os.close(dfd)
+            dfd = nfd
+        fd = os.open(parts[-1], os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC, dir_fd=dfd)
+    finally:
+        os.close(dfd)
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise OSError(errno.EINVAL, "not a regular file", rel)
+    return fd
+
+
+def read_own(path: str | Path, limit: int = MAX_MANIFEST_BYTES) -> bytes:
+    """The bytes of a file vsc-robot wrote (a manifest, metrics.json, ...): refuses a symbolic link or anything
+    but a regular file, and more than ``limit`` bytes. Raises OSError."""
+    path = Path(path)
+    fd = _open_below(path.parent, path.name)
+    try:
+        if os.fstat(fd).st_size > limit:
+            raise OSError(errno.EFBIG, f"larger than {limit} bytes", str(path))
+        chunks = []
+        while chunk := os.read(fd, 1 << 20):
+            chunks.append(chunk)
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
+def open_user_file(path: str | Path, what: str, limit: int) -> bytes:
+    """The bytes of a file the user named (a path table, a model): read only if it is a regular file (a FIFO
+    or a device is refused by its type, before any read) of at most ``limit`` bytes. Links are followed: the
+    user chose the name. Raises OSError whose message never holds the file's content."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            kind = ("a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode) else
+                    "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "not a regular file")
+            raise OSError(errno.EINVAL, f"is {kind}, not a regular {what}", str(path))
+        if st.st_size > limit:
+            raise OSError(errno.EFBIG, f"is {st.st_size / 2**20:.1f} MiB; a {what} is at most "
+                                       f"{limit / 2**20:.0f} MiB", str(path))
+        chunks = []
+        while chunk := os.read(fd, 1 << 20):
+            chunks.append(chunk)
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
 
 
 # --------------------------------------------------------------------------- temporaries
@@ -241,22 +349,142 @@ def last_replace_method() -> str:
 
 
 def _check_replaceable(final: Path, kind: str) -> None:
-    """Refuses to replace anything but a directory vsc-robot wrote, of the same kind (see the module docstring)."""
+    """Refuses to replace anything but a directory vsc-robot wrote, of the same kind (see the module docstring).
+
+    Every entry below ``final`` must be vsc-robot's: listed in its manifest (or, in a run's ``figures/``, in
+    the figures' own manifest), an export it recorded there with the same SHA-256 (``vsc-robot export``'s
+    trajectory.csv), or a temporary of this module (a killed ``report`` leaves one); a directory from before
+    manifests existed counts as vsc-robot's if every entry matches its kind's pattern. Nothing else is removed
+    by a replace: one user file anywhere below stops the write and touches nothing.
+    """
     if final.is_symlink() or not final.is_dir():
         raise OutputError(f"{final}: exists and is not a directory vsc-robot wrote; it is left alone "
                           "(move it away or choose another name or --out)")
-    listed: set[str] = set()
     manifest = _read_manifest(final)
     if manifest is not None:
         theirs = manifest.get("kind", "run")
         if theirs != kind:
             raise OutputError(f"{final}: holds vsc-robot {theirs} output, which {kind} output does not replace; "
                               "it is left alone (choose another name or --out)")
-        listed = {str(k).split("/", 1)[0] for k in manifest["files"]}
-    foreign = sorted(e for e in os.listdir(final) if e not in listed and not KNOWN_OUTPUT[kind].match(e))
+    foreign = _foreign_entries(final, kind, manifest)
     if foreign:
         raise OutputError(f"{final}: exists and holds files vsc-robot did not write (e.g. {foreign[0]!r}); it is "
                           "left alone (move it away or choose another name or --out)")
+
+
+def _foreign_entries(directory: Path, kind: str, manifest: dict | None) -> list[str]:
+    """Entries below ``directory`` that vsc-robot did not write (relative paths, sorted)."""
+    if manifest is not None:
+        listed = {str(k) for k in manifest["files"]} | {MANIFEST}
+        exports = manifest.get("exports") if isinstance(manifest.get("exports"), dict) else {}
+    else:
+        listed, exports = set(), {}
+    foreign = []
+    for dirpath, dirnames, filenames in os.walk(directory):
+        rel_dir = os.path.relpath(dirpath, directory)
+        prefix = "" if rel_dir == "." else rel_dir.replace(os.sep, "/") + "/"
+        for d in list(dirnames):
+            rel = prefix + d
+            full = Path(dirpath) / d
+            if not prefix and _TEMP_RE.match(d):
+                dirnames.remove(d)  # this module's temporary (a killed writer's): its own leftover
+            elif full.is_symlink():
+                foreign.append(rel)
+                dirnames.remove(d)
+            elif not prefix and d == "figures" and kind == "run":
+                dirnames.remove(d)
+                foreign += ["figures/" + e for e in _foreign_entries(full, "figures", _read_manifest(full))
+                            if not (manifest is not None and "figures/" + e in listed)]
+            elif not any(k.startswith(rel + "/") for k in listed) and not (manifest is None and not prefix
+                                                                            and KNOWN_OUTPUT[kind].match(d)):
+                foreign.append(rel)
+                dirnames.remove(d)
+        for f in filenames:
+            rel = prefix + f
+            if rel in listed or (not prefix and _TEMP_RE.match(f)):
+                continue
+            if rel in exports and _export_matches(Path(dirpath) / f, exports[rel]):
+                continue
+            if manifest is None and not prefix and KNOWN_OUTPUT[kind].match(f) and not (Path(dirpath) / f).is_symlink():
+                continue
+            foreign.append(rel)
+    return sorted(foreign)
+
+
+def _export_matches(path: Path, entry: object) -> bool:
+    try:
+        return (isinstance(entry, dict) and os.lstat(path).st_size == entry.get("bytes")
+                and _sha256_below(path.parent, path.name) == entry.get("sha256"))
+    except OSError:
+        return False
+
+
+def record_export(path: str | Path) -> bool:
+    """Records a file vsc-robot exported into one of its own directories (``vsc-robot export``'s CSV in a run
+    directory) in that directory's manifest, under ``exports`` with its size and SHA-256, so that a later
+    replace of the directory knows it as vsc-robot's (a user's edit of it makes it the user's again).
+
+    Returns:
+        True if ``path``'s directory has a vsc-robot manifest and the export was recorded.
+    """
+    path = Path(path)
+    directory = path.parent
+    manifest = _read_manifest(directory)
+    if manifest is None:
+        return False
+    exports = manifest.get("exports") if isinstance(manifest.get("exports"), dict) else {}
+    exports[path.name] = {"bytes": os.lstat(path).st_size, "sha256": _sha256_below(directory, path.name)}
+    manifest["exports"] = exports
+    with atomic_file(directory / MANIFEST) as tmp:
+        tmp.write_text(json.dumps(manifest, indent=1))
+    return True
+
+
+def check_own_files(directory: str | Path, names: tuple[str, ...], kind: str) -> None:
+    """Refuses a directory into which a command (of ``kind``, e.g. ``"advise"``) would write the files ``names``
+    unless each existing one is its own: recorded in the directory's manifest of that kind with the same
+    SHA-256. A link, a directory of another kind (a run's), or a user's file of the same name stops it."""
+    directory = Path(directory)
+    if not os.path.lexists(directory):
+        return
+    if directory.is_symlink() or not directory.is_dir():
+        raise OutputError(f"{directory}: exists and is not a directory vsc-robot wrote; it is left alone "
+                          "(choose another --out)")
+    manifest = _read_manifest(directory)
+    if manifest is not None and manifest.get("kind", "run") != kind:
+        raise OutputError(f"{directory}: holds vsc-robot {manifest.get('kind', 'run')} output, not {kind} output; it "
+                          "is left alone (choose another --out)")
+    if manifest is None and os.path.lexists(directory / MANIFEST):
+        raise OutputError(f"{directory}/{MANIFEST}: not a manifest vsc-robot wrote; the directory is left alone "
+                          "(choose another --out)")
+    files = manifest["files"] if manifest is not None else {}
+    for name in names:
+        p = directory / name
+        if not os.path.lexists(p):
+            continue
+        entry = files.get(name)
+        if not (isinstance(entry, dict) and _export_matches(p, entry)):
+            raise OutputError(f"{p}: exists and is not a file vsc-robot wrote (or it was edited since); it is left "
+                              "alone (move it away or choose another --out)")
+
+
+def record_own_files(directory: str | Path, names: tuple[str, ...], kind: str) -> None:
+    """Writes ``directory/manifest.json`` of ``kind`` listing the files ``names`` (size, SHA-256) as vsc-robot's."""
+    directory = Path(directory)
+    files = {n: {"bytes": os.lstat(directory / n).st_size, "sha256": _sha256_below(directory, n)}
+             for n in names if os.path.lexists(directory / n)}
+    with atomic_file(directory / MANIFEST) as tmp:
+        tmp.write_text(json.dumps({"written_by": WRITTEN_BY, "kind": kind, "files": files}, indent=1))
+
+
+def _remove_replaced(path: Path, root: Path, final: Path) -> None:
+    """Removes the replaced old result; if the OS refuses (an immutable file, a read-only mount), the new one
+    is in place all the same: say so, and where the old one is left (a later write retries the removal)."""
+    try:
+        _remove_owned(path, root)
+    except OSError as exc:
+        print(f"vsc-robot: warning: {final}: the new result is in place; the previous one could not be removed "
+              f"({describe_os_error(exc)}) and is left at {path}", file=sys.stderr, flush=True)
 
 
 def _publish_dir(tmp: Path, final: Path, root: Path, kind: str) -> None:
@@ -275,7 +503,7 @@ def _publish_dir(tmp: Path, final: Path, root: Path, kind: str) -> None:
         _check_replaceable(final, kind)
         if _renameat2(tmp, final, _RENAME_EXCHANGE):
             _last_method = "renameat2"
-            _remove_owned(tmp, root)  # the old directory, now under the temporary name
+            _remove_replaced(tmp, root, final)  # the old directory, now under the temporary name
             return
         _last_method = "rename"
         old = _temp_path(root, final.name, "old")
@@ -288,7 +516,7 @@ def _publish_dir(tmp: Path, final: Path, root: Path, kind: str) -> None:
         except BaseException:
             os.rename(old, final)  # put the old result back
             raise
-        _remove_owned(old, root)
+        _remove_replaced(old, root, final)
         return
     raise OutputError(f"{final}: replaced by other processes 100 times while publishing; giving up")
 
@@ -298,9 +526,9 @@ def _publish_dir(tmp: Path, final: Path, root: Path, kind: str) -> None:
 
 def _read_manifest(directory: Path) -> dict | None:
     """The directory's manifest if it is a readable vsc-robot manifest, else None."""
-    try:
-        manifest = json.loads((directory / MANIFEST).read_text())
-    except (OSError, ValueError):
+    try:  # never through a link: a manifest is vsc-robot's own file
+        manifest = json.loads(read_own(directory / MANIFEST).decode())
+    except (OSError, ValueError, RecursionError):
         return None
     if (not isinstance(manifest, dict) or manifest.get("written_by") != WRITTEN_BY
             or not isinstance(manifest.get("files"), dict)):
@@ -311,6 +539,16 @@ def _read_manifest(directory: Path) -> dict | None:
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
+        while chunk := f.read(1 << 20):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _sha256_below(directory: Path, rel: str) -> str:
+    """SHA-256 of ``directory/rel`` opened by :func:`_open_below` (no link followed, nothing outside)."""
+    h = hashlib.sha256()
+    fd = _open_below(directory, rel)
+    with os.fdopen(fd, "rb") as f:
         while chunk := f.read(1 << 20):
             h.update(chunk)
     return h.hexdigest()
@@ -346,14 +584,22 @@ def verify_manifest(directory: str | Path, required: tuple[str, ...] = ()) -> st
         if rel not in files:
             return f"{rel} is not in {MANIFEST}"
     for rel, entry in files.items():
-        p = directory / rel
+        # An entry is opened below the directory only, component by component, no link followed: a manifest
+        # naming '../../etc/hostname' (or a link planted in the run) makes the run redone, never read there.
+        if not safe_relpath(rel):
+            return f"{MANIFEST}: entry {str(rel)[:80]!r} is not a plain path inside the directory"
         try:
-            if p.stat().st_size != entry["bytes"]:
-                return f"{rel}: {p.stat().st_size} bytes, {MANIFEST} says {entry['bytes']}"
-            if _sha256(p) != entry["sha256"]:
+            fd = _open_below(directory, rel)
+            try:
+                size = os.fstat(fd).st_size
+            finally:
+                os.close(fd)
+            if size != entry["bytes"]:
+                return f"{rel}: {size} bytes, {MANIFEST} says {entry['bytes']}"
+            if _sha256_below(directory, rel) != entry["sha256"]:
                 return f"{rel}: content differs from {MANIFEST} (SHA-256)"
         except OSError as exc:
-            return f"{rel}: {exc.strerror or exc}"
+            return f"{rel}: {'a symbolic link' if exc.errno == errno.ELOOP else exc.strerror or exc}"
         except (KeyError, TypeError):
             return f"{MANIFEST}: bad entry for {rel}"
     return None
@@ -481,11 +727,70 @@ def atomic_file(path: str | Path) -> Iterator[Path]:
 def recording_errors(path: str | Path) -> Iterator[None]:
     """Turns a Rerun file-writer failure (a ``RuntimeError`` from its native writer thread, e.g. "File-writer
     thread shut down prematurely" when the disk is full) into a one-line :class:`OutputError`."""
+    path = Path(path)
+    m = _TEMP_RE.match(path.name)
+    if m is not None:  # a temporary's name: say the name it is written for
+        path = path.parent / m["name"]
+    with _native_stderr_held() as held:
+        try:
+            yield
+        except RuntimeError as exc:
+            held.drop()  # Rerun's native log lines about the same failure: the one line below says it
+            raise OutputError(f"{path}: the Rerun recording could not be written ({exc}); is the disk full "
+                              "or the directory read-only?") from exc
+        except OSError as exc:
+            held.drop()
+            if isinstance(exc, OutputError):
+                raise
+            raise OutputError(f"{path}: the Rerun recording could not be written: {describe_os_error(exc, path)}") \
+                from exc
+
+
+class _Held:
+    def __init__(self) -> None:
+        self.dropped = False
+
+    def drop(self) -> None:
+        self.dropped = True
+
+
+@contextlib.contextmanager
+def _native_stderr_held() -> Iterator[_Held]:
+    """Points file descriptor 2 at a temporary file while Rerun writes (its native writer logs there, not through
+    Python); afterwards the lines are passed on to the real stderr unless dropped (an error then says it in one
+    line). Outside the main thread, or without a usable descriptor 2, it does nothing."""
+    held = _Held()
     try:
-        yield
-    except RuntimeError as exc:
-        raise OutputError(f"{path}: the Rerun recording could not be written ({exc}); is the disk full "
-                          "or the directory read-only?") from exc
+        if threading.current_thread() is not threading.main_thread():
+            raise OSError
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):
+        yield held
+        return
+    try:
+        log = tempfile.TemporaryFile()
+    except OSError:
+        os.close(saved)
+        yield held
+        return
+    try:
+        os.dup2(log.fileno(), 2)
+        try:
+            yield held
+        finally:
+            with contextlib.suppress(Exception):
+                sys.stderr.flush()
+            os.dup2(saved, 2)
+        if not held.dropped:
+            log.seek(0)
+            text = log.read(1 << 16)
+            if text:
+                with contextlib.suppress(OSError):
+                    os.write(2, text)
+    finally:
+        os.close(saved)
+        log.close()
 
 
 def write_chapter_run(out_dir: str | Path, name: str, scenario: dict, metrics: dict,
@@ -545,11 +850,7 @@ class DirectoryLock:
     def __enter__(self) -> "DirectoryLock":
         import fcntl
 
-        try:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-        except OSError as exc:
-            raise OutputError(f"{self.path}: cannot create the lock file: {describe_os_error(exc, self.path)}") \
-                from None
+        fd = self._open()
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -565,6 +866,32 @@ class DirectoryLock:
             os.pwrite(fd, json.dumps(info).encode(), 0)
         self._fd = fd
         return self
+
+    def _open(self) -> int:
+        """The lock file, opened relative to its directory's descriptor with ``O_NOFOLLOW``: a symbolic link
+        (or a second hard link to some other file) planted under the lock's name is refused, never written."""
+        try:
+            dfd = os.open(self.path.parent, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC)
+        except OSError as exc:
+            why = "is a symbolic link" if exc.errno in (errno.ELOOP, errno.ENOTDIR) else describe_os_error(exc)
+            raise OutputError(f"{self.path.parent}: {why}; the lock file is not created there") from None
+        try:
+            fd = os.open(self.path.name, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC,
+                         0o644, dir_fd=dfd)
+        except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                raise OutputError(f"{self.path}: is a symbolic link; vsc-robot does not write its lock through a "
+                                  "link (remove it)") from None
+            raise OutputError(f"{self.path}: cannot create the lock file: {describe_os_error(exc, self.path)}") \
+                from None
+        finally:
+            os.close(dfd)
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
+            os.close(fd)
+            why = "is not a regular file" if not stat.S_ISREG(st.st_mode) else "has other hard links"
+            raise OutputError(f"{self.path}: {why}; vsc-robot does not write its lock into it (remove it)")
+        return fd
 
     @staticmethod
     def _holder(fd: int) -> str:

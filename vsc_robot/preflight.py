@@ -120,15 +120,18 @@ def check_free_space(root: str | Path, need_bytes: int, what: str, where: str = 
 
 
 def check_run(out_root: str | Path, name: str, duration: float, control_dt: float, n_joints: int, *,
-              runs: int = 1) -> None:
+              runs: int = 1, keep_trajectory: bool = True) -> None:
     """Everything that would stop writing a run, checked before simulating it: the output root, the run
-    name and an existing run directory (:func:`vsc_robot.outputs.check_target`), memory, disk space."""
+    name and an existing run directory (:func:`vsc_robot.outputs.check_target`), memory, disk space (for the
+    trajectory only when it is kept: ``keep_trajectory`` False, as a sweep keeping metrics, writes a few kB)."""
     from vsc_robot.outputs import check_target
     from vsc_robot.simulate import n_control_steps
 
     check_out_root(out_root, "output directory")
     check_target(out_root, name)
     check_memory(duration, control_dt, n_joints, runs=runs)
+    if not keep_trajectory:
+        return
     # The trajectory is about one log (uncompressed .npz); a recording adds roughly as much again, which
     # this lower bound leaves out rather than refuse a run that would fit.
     check_free_space(out_root, runs * log_bytes(n_control_steps(duration, control_dt), n_joints) // 2,

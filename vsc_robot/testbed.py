@@ -23,12 +23,17 @@ Examples:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import importlib
 import importlib.util
 import json
+import os
+import pickle
 import re
+import select
+import signal
 import sys
 import time
 from pathlib import Path
@@ -37,7 +42,7 @@ from typing import Any
 from vsc_robot import build as build_mod
 from vsc_robot import scenario as scenario_mod
 from vsc_robot.nominal import NominalModel
-from vsc_robot.errors import ControllerError, ScenarioError, SimulationDiverged
+from vsc_robot.errors import ControllerError, ScenarioError, SimulationDiverged, WallTimeout
 from vsc_robot.scenario import Scenario
 from vsc_robot.simulate import raised, simulate
 from vsc_robot.trajectory import Trajectory
@@ -157,6 +162,8 @@ def load_controller(spec: str, s: Scenario | str | Path):
                             "scenario")
     try:
         controller = factory(designer_view(sc))
+    except SystemExit as exc:  # sys.exit() in the user's code is a failure of it, not the end of vsc-robot
+        raise ControllerError(f"--controller {spec}: {attr}(scenario) called sys.exit({exc.code!r})") from None
     except Exception as exc:  # noqa: BLE001 - the user's code: one named error, the original chained
         raise ControllerError(f"--controller {spec}: {attr}(scenario) raised {raised(exc)}") from exc
     if not callable(controller):
@@ -179,6 +186,9 @@ def _import_source(spec: str, source: str):
         sys.modules[name] = module  # dataclasses and pickling look classes up by module name
         try:
             loader_spec.loader.exec_module(module)
+        except SystemExit as exc:
+            sys.modules.pop(name, None)
+            raise ControllerError(f"--controller {spec}: importing {path} called sys.exit({exc.code!r})") from None
         except Exception as exc:  # noqa: BLE001 - the user's code (SyntaxError included)
             sys.modules.pop(name, None)
             raise ControllerError(f"--controller {spec}: importing {path} raised {raised(exc)}") from exc
@@ -192,6 +202,14 @@ def _import_source(spec: str, source: str):
         raise ControllerError(f"--controller {spec}: importing {source} raised {raised(exc)}") from exc
     except Exception as exc:  # noqa: BLE001
         raise ControllerError(f"--controller {spec}: importing {source} raised {raised(exc)}") from exc
+
+
+def spec_label(spec: str) -> str:
+    """The readable part of a user's controller in a run or sweep name: ``FILE.NAME`` (``a.make`` for
+    ``a.py:make``) or ``MODULE.NAME``; the name's digest covers the absolute path (:func:`absolute_spec`)."""
+    source, _, attr = spec.strip().rpartition(":")
+    stem = Path(source).stem if source.endswith(".py") else source
+    return re.sub(r"[^A-Za-z0-9_.\-]", "_", f"{stem}.{attr}")
 
 
 def absolute_spec(spec: str) -> str:
@@ -220,9 +238,175 @@ def controller_provenance(spec: str, controller) -> dict:
             "source_sha256": source_sha256(spec)}
 
 
+#: Seconds a run's process gets to stop after SIGTERM (it removes its temporary) before SIGKILL.
+STOP_GRACE_S = 2.0
+
+
+@contextlib.contextmanager
+def _interrupts_held():
+    """SIGINT and SIGTERM ignored for the few seconds a stuck child is being stopped (in the main thread)."""
+    import threading
+
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(ValueError, OSError):
+                old[sig] = signal.signal(sig, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        for sig, prev in old.items():
+            with contextlib.suppress(ValueError, OSError, TypeError):
+                signal.signal(sig, prev if prev is not None else signal.SIG_DFL)
+
+
+def _stop_child(pid: int, grace: float = STOP_GRACE_S) -> None:
+    """SIGTERM, then SIGKILL after ``grace`` seconds if it has not ended; reaps it."""
+    with _interrupts_held():
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        while time.monotonic() < deadline:
+            try:
+                if os.waitpid(pid, os.WNOHANG)[0] == pid:
+                    return
+            except ChildProcessError:
+                return
+            time.sleep(0.02)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+        with contextlib.suppress(ChildProcessError):
+            os.waitpid(pid, 0)
+
+
+def _mapping_proxy(d: dict):
+    import types
+
+    return types.MappingProxyType(d)
+
+
+def _dumps(obj) -> bytes:
+    """pickle.dumps that also carries read-only mappings (a Trajectory's signals and info are ones)."""
+    import copyreg
+    import io
+    import types
+
+    buf = io.BytesIO()
+    pickler = pickle.Pickler(buf, protocol=pickle.HIGHEST_PROTOCOL)
+    pickler.dispatch_table = {**copyreg.dispatch_table,
+                              types.MappingProxyType: lambda m: (_mapping_proxy, (dict(m),))}
+    pickler.dump(obj)
+    return buf.getvalue()
+
+
+def _child_main(fn, w: int, parent: int) -> None:
+    """In the forked child: run ``fn``, send back ("ok", result) or ("err", exception), and end at once."""
+    code = 0
+    try:
+        if sys.platform.startswith("linux"):
+            import ctypes
+
+            with contextlib.suppress(Exception):  # die with the parent, however it dies (PR_SET_PDEATHSIG)
+                ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)
+            if os.getppid() != parent:
+                os._exit(1)
+        try:
+            msg = ("ok", fn())
+        except SystemExit as exc:  # sys.exit() somewhere in the user's code, outside the loop's own check
+            msg = ("err", ControllerError(f"the controller called sys.exit({exc.code!r})"))
+        except BaseException as exc:  # noqa: BLE001 - every outcome goes back to the parent
+            msg = ("err", exc)
+        try:
+            data = _dumps(msg)
+        except Exception:  # noqa: BLE001 - an exception that does not pickle: its text
+            data = _dumps(("err", ControllerError(f"{type(msg[1]).__name__}: {msg[1]}")))
+        view = memoryview(data)
+        while view:
+            view = view[os.write(w, view):]
+    except BaseException:  # noqa: BLE001 - the parent reports a child that sent nothing
+        code = 1
+    finally:
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+            sys.stderr.flush()
+        os._exit(code)
+
+
+def run_isolated(fn, *, wall_timeout: float | None = None, what: str = "run", on_abort=None):
+    """``fn()`` in a forked child process: returns its result or raises its exception, and can always be stopped.
+
+    Why a process: a controller compiled with numba (``@njit``) that loops forever never returns to the
+    interpreter, so neither SIGINT nor a timer can stop it in this process; nor can a Python controller
+    that swallows every exception (KeyboardInterrupt included). Here this process only waits: on SIGINT or
+    SIGTERM, or when ``wall_timeout`` seconds have passed, it sends the child SIGTERM (it removes its
+    temporary and ends) and SIGKILL :data:`STOP_GRACE_S` seconds later, then raises (KeyboardInterrupt /
+    :class:`~vsc_robot.errors.Terminated`, or :class:`~vsc_robot.errors.WallTimeout`). The child dies with
+    this process (``PR_SET_PDEATHSIG``). Where ``os.fork`` is missing, ``fn`` runs here (no budget).
+
+    Args:
+        fn: What to run (the closed loop: its result, a trajectory, must pickle; the caller writes the files).
+        wall_timeout: Seconds of wall-clock time ``fn`` may take (None: no limit).
+        what: How the timeout's message names the job.
+        on_abort: Called after the child was stopped (e.g. to remove its temporary at once).
+    """
+    if not hasattr(os, "fork"):
+        return fn()
+    r, w = os.pipe()
+    parent = os.getpid()
+    with contextlib.suppress(Exception):
+        sys.stdout.flush()
+        sys.stderr.flush()
+    pid = os.fork()
+    if pid == 0:
+        os.close(r)
+        _child_main(fn, w, parent)
+    os.close(w)
+    chunks: list[bytes] = []
+    deadline = None if not wall_timeout else time.monotonic() + wall_timeout
+    try:
+        while True:
+            wait = None if deadline is None else max(0.0, deadline - time.monotonic())
+            ready, _, _ = select.select([r], [], [], wait)
+            if not ready:
+                _stop_child(pid)
+                if on_abort is not None:
+                    on_abort()
+                raise WallTimeout(f"{what}: still running after its wall-clock budget of {wall_timeout:g} s "
+                                  "(--wall-timeout); stopped, nothing of it was written")
+            chunk = os.read(r, 1 << 20)
+            if not chunk:
+                break
+            chunks.append(chunk)
+    except BaseException as exc:
+        if not isinstance(exc, WallTimeout):
+            _stop_child(pid)
+            if on_abort is not None:
+                with contextlib.suppress(Exception):
+                    on_abort()
+        raise
+    finally:
+        os.close(r)
+    try:
+        _, status = os.waitpid(pid, 0)
+    except ChildProcessError:
+        status = 0
+    if not chunks:
+        how = (f"killed by signal {os.WTERMSIG(status)}" if os.WIFSIGNALED(status) else
+               f"exit status {os.WEXITSTATUS(status)}")
+        if on_abort is not None:
+            on_abort()
+        raise ControllerError(f"{what}: its process ended without a result ({how}; out of memory, or the "
+                              "controller's native code crashed)")
+    kind, value = pickle.loads(b"".join(chunks))
+    if kind == "err":
+        raise value
+    return value
+
+
 def write_controller_run(s: Scenario | str | Path, controller, out_root: str | Path, *, name: str | None = None,
                          overrides: dict[str, Any] | None = None, record: bool = True, keep_trajectory: bool = True,
-                         provenance: dict | None = None, label: str | None = None):
+                         provenance: dict | None = None, label: str | None = None, isolate: bool = False,
+                         wall_timeout: float | None = None):
     """Runs ``controller`` as :func:`run_controller` does and writes the run directory a built-in run has.
 
     ``out_root/<name>/`` gets ``scenario.json``, ``metrics.json``, ``trajectory.npz``, ``recording.rrd``
@@ -241,6 +425,10 @@ def write_controller_run(s: Scenario | str | Path, controller, out_root: str | P
         provenance: What ``controller.json`` holds (default: the label only; :func:`controller_provenance`
             for a controller loaded from a spec).
         label: Name of the controller in the trajectory's ``info``.
+        isolate: Simulate and write in a child process (:func:`run_isolated`), so that a stuck controller (a
+            numba loop, or Python code that swallows KeyboardInterrupt) can be stopped; the command line
+            and sweeps do.
+        wall_timeout: With ``isolate``: the run's wall-clock budget, s (None: none).
 
     Returns:
         The :class:`vsc_robot.run.RunResult`.
@@ -259,14 +447,20 @@ def write_controller_run(s: Scenario | str | Path, controller, out_root: str | P
     rig = build_mod.build_rig(sc)
     preflight.check_run(out_root, name, sc.sim.duration, sc.control_dt, rig.plant.n_joints)
     info = {"controller": label} if label else None
+
+    def closed_loop():
+        try:
+            return simulate(rig.plant, controller, q0=rig.q0, qd0=rig.qd0, duration=sc.sim.duration,
+                            control_dt=sc.control_dt, sensor=rig.sensor, ref=rig.ref,
+                            slew_limit=sc.actuator.slew_limit or None, max_abs_velocity=sc.sim.max_abs_velocity,
+                            info=info)
+        except SimulationDiverged as exc:
+            return exc
+
     t0 = time.perf_counter()
-    try:
-        outcome = simulate(rig.plant, controller, q0=rig.q0, qd0=rig.qd0, duration=sc.sim.duration,
-                           control_dt=sc.control_dt, sensor=rig.sensor, ref=rig.ref,
-                           slew_limit=sc.actuator.slew_limit or None, max_abs_velocity=sc.sim.max_abs_velocity,
-                           info=info)
-    except SimulationDiverged as exc:
-        outcome = exc
+    # Only the closed loop runs in the child; this process writes the files (and the recording: Rerun's
+    # native threads do not survive a fork).
+    outcome = run_isolated(closed_loop, wall_timeout=wall_timeout, what=f"run {name}") if isolate else closed_loop()
     wall = time.perf_counter() - t0
     record_of = provenance or {"label": label or getattr(controller, "label", None)
                                or f"user controller {_name_of(controller)}"}

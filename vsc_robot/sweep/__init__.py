@@ -53,6 +53,7 @@ import argparse
 import dataclasses
 import json
 import os
+import stat
 import sys
 import time
 from pathlib import Path
@@ -81,7 +82,7 @@ def sweep(scenario_path: str | Path, *, grid: list[tuple[str, list[Any]]] | None
           overrides: dict | None = None, out_root: str | Path = "runs", name: str | None = None,
           parallel: int | None = None, executor: str = "local", scheduler: str | None = None,
           record: bool | None = None, keep: str | None = None, batch: int | None = None,
-          progress: bool = True, controller: str | None = None) -> SweepResult:
+          progress: bool = True, controller: str | None = None, wall_timeout: float | None = None) -> SweepResult:
     """Runs a sweep (resuming an interrupted one) and writes its summary.
 
     Args:
@@ -93,16 +94,24 @@ def sweep(scenario_path: str | Path, *, grid: list[tuple[str, list[Any]]] | None
             ``out_root/<name>/``: the two never share a directory).
         name: Sweep name (default: ``[sweep].name`` or the base scenario's name).
         parallel: Local worker processes (0 = one per core; 1 = in this process).
-        executor: ``"local"`` (process pool) or ``"dask"`` (needs ``scheduler``).
-        scheduler: Dask scheduler address, e.g. ``tcp://10.0.0.5:8786``.
+        executor: ``"local"`` (process pool) or ``"dask"`` (a Dask cluster: ``scheduler``'s, or a local one).
+        scheduler: Dask scheduler address, e.g. ``tcp://10.0.0.5:8786``; None with ``executor="dask"``
+            starts a local cluster (one worker per core) for the sweep.
         record: False: no recordings at all (no run recordings, no overlay; ``--no-recording``).
         keep: What to keep of each run (:data:`KEEP_LEVELS` or ``"auto"``; default ``[sweep].keep``).
         batch: At most this many runs per lockstep batch (default: ``[sweep].batch``, else 8; 1 = each
             run alone, through :func:`vsc_robot.run.run`).
         progress: Print progress on stderr.
         controller: A user's controller, ``FILE.py:NAME`` (:func:`vsc_robot.testbed.load_controller`), run
-            at every grid point instead of the scenario's estimator + law (each run alone, in Python); the
-            default name becomes ``<scenario>__controller=NAME``.
+            at every grid point instead of the scenario's estimator + law (each run alone, in Python, in a
+            child process of its worker).
+        wall_timeout: Each run's wall-clock budget, s (None: none); a run past it fails with that reason.
+
+    The sweep's directory is ``[sweep].name`` or ``name`` when given, else the scenario's name when the sweep
+    is the file's own (its ``[sweep]`` grid, no ``--set``, no controller), else
+    ``<scenario>__<swept fields>-<digest>``: the digest covers the whole configuration (the scenario after
+    ``--set``, the grid, the controller), so two different command-line sweeps never share a directory.
+    ``sweep.json`` records the configuration; a different one into an existing directory is refused.
 
     Returns:
         The result, rows in grid order. Raises ScenarioError for an invalid sweep or grid
@@ -122,23 +131,77 @@ def sweep(scenario_path: str | Path, *, grid: list[tuple[str, list[Any]]] | None
 
     raw = resolve_files(raw, resolve_path(scenario_path).parent)
     planned = plan(raw, spec_grid, overrides)
-    default_name = spec.name or planned[0].scenario.name
+    ctrl_spec = None
     if controller:
         from vsc_robot import testbed
 
         ctrl_spec = testbed.absolute_spec(controller)
         testbed.load_controller(ctrl_spec, planned[0].scenario)  # a bad spec stops here, before anything is written
         planned = [dataclasses.replace(p, controller=ctrl_spec) for p in planned]
-        default_name = f"{default_name}__controller={ctrl_spec.rsplit(':', 1)[1]}"
-    sweep_name = name or default_name
+    config = sweep_config(raw, spec_grid, overrides, ctrl_spec)
+    sweep_name = name or spec.name or default_sweep_name(planned[0].scenario.name, spec_grid, config,
+                                                         own=grid is None and not overrides and not controller)
     _check_name(sweep_name, "--name")
     sweep_json = {"name": sweep_name, "base": str(scenario_path), "grid": {f: list(v) for f, v in spec_grid},
-                  "overrides": overrides or {}, **({"controller": planned[0].controller} if controller else {})}
+                  "overrides": overrides or {}, **({"controller": planned[0].controller} if controller else {}),
+                  "config": config, "config_digest": config_digest(config)}
     return run_planned(planned, Path(out_root) / SWEEPS_DIR / sweep_name, name=sweep_name,
                        fields=tuple(f for f, _ in spec_grid), keep=spec.keep if keep is None else keep, record=record,
                        parallel=spec.parallel if parallel is None else parallel, executor=executor,
                        scheduler=scheduler, batch=spec.batch if batch is None else batch, progress=progress,
-                       sweep_json=sweep_json, t0=t0)
+                       sweep_json=sweep_json, t0=t0, wall_timeout=wall_timeout)
+
+
+def sweep_config(raw: dict, grid, overrides: dict | None, controller: str | None) -> dict:
+    """What a sweep is, JSON-ready: the base scenario after ``--set`` (resolved, every field), the grid and the
+    controller. Two sweeps with the same configuration compute the same runs."""
+    from vsc_robot.scenario import apply_overrides, from_dict
+
+    base = from_dict(apply_overrides(raw, overrides or {})).to_dict()
+    return json.loads(json.dumps({"scenario": base, "grid": [[f, list(v)] for f, v in grid],
+                                  "overrides": {k: overrides[k] for k in sorted(overrides or {})},
+                                  "controller": controller}, default=str))
+
+
+def config_digest(config: dict) -> str:
+    """SHA-256 of a sweep's configuration (canonical JSON; floats by ``repr``), 16 hex digits."""
+    import hashlib
+
+    return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def default_sweep_name(scenario_name: str, grid, config: dict, own: bool) -> str:
+    """The scenario's name for the file's own sweep (``own``), else ``<scenario>__<swept fields>-<digest>``."""
+    from vsc_robot.run import DIGEST_LEN
+
+    if own:
+        return scenario_name
+    fields = ",".join(dict.fromkeys(f.split(".")[-1] for f, _ in grid))
+    readable = f"{scenario_name}__{fields}"[:outputs.MAX_NAME_LEN - DIGEST_LEN - 1]
+    import re
+
+    return re.sub(r"[^A-Za-z0-9_.=,+\-]", "_", readable) + "-" + config_digest(config)[:DIGEST_LEN]
+
+
+def _check_same_config(sweep_dir: Path, sweep_json: dict | None) -> None:
+    """A sweep directory holds one configuration: another one into it is refused (one line naming --name)."""
+    if not sweep_json or "config_digest" not in sweep_json:
+        return
+    try:
+        old = json.loads(outputs.read_own(sweep_dir / "sweep.json").decode())
+    except FileNotFoundError:
+        return
+    except (OSError, ValueError, RecursionError):
+        raise OutputError(f"{sweep_dir}/sweep.json: unreadable or not a regular file; the sweep directory is left "
+                          "alone (give another --name)") from None
+    if not isinstance(old, dict) or "config_digest" not in old or old["config_digest"] == sweep_json["config_digest"]:
+        return
+    new_c, old_c = sweep_json.get("config", {}), old.get("config") if isinstance(old.get("config"), dict) else {}
+    differ = [k for k in ("grid", "overrides", "controller", "scenario") if new_c.get(k) != old_c.get(k)] or ["setup"]
+    what = {"grid": "its grid", "overrides": "its --set overrides", "controller": "its controller",
+            "scenario": "its scenario", "setup": "its configuration"}[differ[0]]
+    raise OutputError(f"{sweep_dir}: holds a sweep with another configuration ({what} differs); its results are "
+                      "kept: give this sweep another --name (or remove that directory)")
 
 
 def resolve_keep(keep: str, record: bool | None, planned: list[PlannedRun]) -> tuple[str, int]:
@@ -165,7 +228,7 @@ def resolve_keep(keep: str, record: bool | None, planned: list[PlannedRun]) -> t
 def run_planned(planned: list[PlannedRun], sweep_dir: Path, *, name: str, fields: tuple[str, ...], keep: str = "auto",
                 record: bool | None = None, parallel: int = 0, executor: str = "local", scheduler: str | None = None,
                 batch: int = DEFAULT_BATCH, progress: bool = True, sweep_json: dict | None = None,
-                t0: float | None = None) -> SweepResult:
+                t0: float | None = None, wall_timeout: float | None = None) -> SweepResult:
     """Runs planned runs as a sweep into ``sweep_dir``: checks, lock, resume, workers, summary, overlay.
 
     The machinery :func:`sweep` and :func:`vsc_robot.benchmark.benchmark` share.
@@ -178,6 +241,7 @@ def run_planned(planned: list[PlannedRun], sweep_dir: Path, *, name: str, fields
         keep, record, parallel, executor, scheduler, batch, progress: As for :func:`sweep`.
         sweep_json: What ``sweep.json`` records besides the runs and the keep level.
         t0: Start time (``time.perf_counter``) for the wall time, default now.
+        wall_timeout: Each run's wall-clock budget, s (None: none).
 
     Returns:
         The result, rows in the order of ``planned``.
@@ -185,9 +249,13 @@ def run_planned(planned: list[PlannedRun], sweep_dir: Path, *, name: str, fields
     t0 = time.perf_counter() if t0 is None else t0
     if executor not in EXECUTORS:
         raise ScenarioError(f"--executor: must be one of {', '.join(EXECUTORS)} (got {executor!r})")
-    if executor == "dask" and not scheduler:
-        raise ScenarioError("--scheduler: required with --executor dask (address of a Dask scheduler, "
-                            "e.g. tcp://127.0.0.1:8786)")
+    if executor == "dask" and scheduler:  # without one, a local cluster is started (workers._local_cluster)
+        from vsc_robot.sweep.workers import check_scheduler
+
+        check_scheduler(scheduler)
+    if wall_timeout is not None and (isinstance(wall_timeout, bool) or not isinstance(wall_timeout, (int, float))
+                                     or not 0 < wall_timeout <= 1e7):
+        raise ScenarioError(f"--wall-timeout: must be a number of seconds in (0, 1e7] (got {wall_timeout!r})")
     if isinstance(parallel, bool) or not isinstance(parallel, int) or parallel < 0:
         raise ScenarioError(f"--parallel: must be an integer >= 0 (0 = one per core), got {parallel!r}")
     _check_batch(batch, "--batch")
@@ -199,7 +267,12 @@ def run_planned(planned: list[PlannedRun], sweep_dir: Path, *, name: str, fields
     # Everything that would stop the sweep later is checked before anything is written or simulated.
     out_root = sweep_dir.parent
     preflight.check_out_root(out_root, "--out")
+    # Every path below the output root that the sweep derives (sweeps/, its directory, runs/, the lock) is
+    # refused if it is a link: a planted one would send the runs, or the lock's JSON, outside.
+    outputs.check_own_path(out_root.parent, runs_dir)
+    outputs.check_own_path(out_root.parent, sweep_dir / LOCK_NAME)
     _check_sweep_dir(sweep_dir)
+    _check_same_config(sweep_dir, sweep_json)
     if executor != "dask":  # a Dask cluster's memory is its workers'
         _check_memory(plan_batches(planned, workers, batch), workers)
     if not sweep_dir.exists() and level != "metrics":
@@ -208,10 +281,13 @@ def run_planned(planned: list[PlannedRun], sweep_dir: Path, *, name: str, fields
         why = " (keep = 'auto': by size)" if keep == "auto" else ""
         print(f"sweep {name}: {len(planned)} runs; keeps {level}{why}, about {_size(expect)} on disk",
               file=sys.stderr, flush=True)
-    outputs.make_dirs(runs_dir)
+    outputs.make_dirs(sweep_dir)
     with outputs.DirectoryLock(sweep_dir, f"sweep {name}", LOCK_NAME):
+        _check_same_config(sweep_dir, sweep_json)  # again under the lock: another sweep may have just begun
+        outputs.check_own_path(out_root.parent, runs_dir)
+        outputs.make_dirs(runs_dir)
         return _run_locked({**(sweep_json or {}), "keep": level}, name, fields, sweep_dir, planned, level,
-                           record is not False, executor, scheduler, batch, workers, progress, t0)
+                           record is not False, executor, scheduler, batch, workers, progress, t0, wall_timeout)
 
 
 def _size(nbytes: int) -> str:
@@ -228,6 +304,16 @@ def _check_sweep_dir(sweep_dir: Path) -> None:
         raise OutputError(f"{sweep_dir}: exists and is not a sweep directory; choose another --out or --name")
     foreign = sorted(e for e in os.listdir(sweep_dir) if not SWEEP_ENTRIES.match(e) and not
                      outputs._TEMP_RE.match(e))
+    links = sorted(e for e in os.listdir(sweep_dir) if os.path.islink(sweep_dir / e))
+    lock = sweep_dir / LOCK_NAME
+    if not links and os.path.lexists(lock) and not lock.is_symlink():
+        st = os.lstat(lock)
+        if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
+            raise OutputError(f"{lock}: is not a regular file of its own (a hard link to another file?); vsc-robot "
+                              "does not write its lock into it: remove it")
+    if links:
+        raise OutputError(f"{sweep_dir}/{links[0]}: is a symbolic link; a sweep does not write through links "
+                          "(it could lead outside its directory); it is left alone: remove it or give another --name")
     if foreign:
         raise OutputError(f"{sweep_dir}: exists and holds files a sweep did not write (e.g. {foreign[0]!r}); "
                           "choose another --out or --name")
@@ -256,7 +342,7 @@ def _check_disk(out_root: str | Path, runs: list[PlannedRun]) -> None:
 
 def _run_locked(sweep_json: dict, sweep_name: str, fields: tuple[str, ...], sweep_dir: Path,
                 planned: list[PlannedRun], keep: str, overlay: bool, executor: str, scheduler: str | None, batch: int,
-                workers: int, progress: bool, t0: float) -> SweepResult:
+                workers: int, progress: bool, t0: float, wall_timeout: float | None = None) -> SweepResult:
     """The sweep proper, once its directory is locked."""
     runs_dir = sweep_dir / "runs"
     outputs.remove_stale(runs_dir)  # runs of a killed earlier sweep (the lock says none is running)
@@ -286,13 +372,13 @@ def _run_locked(sweep_json: dict, sweep_name: str, fields: tuple[str, ...], swee
         if todo:
             workers = min(workers, len(todo))
             if executor == "dask":
-                _dask_map(todo, runs_dir, keep, scheduler, batch, on_done)
+                _dask_map(todo, runs_dir, keep, scheduler, batch, on_done, wall_timeout)
             else:
                 batches = plan_batches(todo, workers, batch)
                 if progress and len(batches) < len(todo):  # results arrive a batch at a time: say so
                     print(f"sweep {sweep_name}: {len(todo)} runs in {len(batches)} lockstep batches on "
                           f"{min(workers, len(batches))} worker(s)", file=sys.stderr, flush=True)
-                _local_map(batches, runs_dir, keep, min(workers, len(batches)), on_done)
+                _local_map(batches, runs_dir, keep, min(workers, len(batches)), on_done, wall_timeout)
     except BaseException:  # interrupted (cmd_sweep says how to resume), or stopped by an OutputError
         bar.close()
         raise
@@ -318,7 +404,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         res = sweep(args.scenario or scenario.DEFAULT_SCENARIO, grid=grid, overrides=overrides_from_args(args),
                     out_root=args.out, name=args.name, parallel=args.parallel, executor=args.executor,
                     scheduler=args.scheduler, record=False if args.no_recording else None, keep=args.keep,
-                    batch=args.batch, progress=not args.quiet, controller=args.controller)
+                    batch=args.batch, progress=not args.quiet, controller=args.controller,
+                    wall_timeout=args.wall_timeout)
     except KeyboardInterrupt as exc:
         what = "terminated" if isinstance(exc, Terminated) else "interrupted"
         print(f"sweep: {what}; the complete runs are kept, run the same command again to resume",
@@ -355,11 +442,12 @@ def register_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPar
     p.add_argument("--window", help="ultimate window A,B in s (sim.window)")
     p.add_argument("--out", default="runs", type=Path, help="output root (default: runs/); the sweep goes to "
                                                              "OUT/<name>/")
-    p.add_argument("--name", help="sweep directory name (default: [sweep].name or the scenario's name)")
+    p.add_argument("--name", help="sweep directory name (default: [sweep].name; the scenario's name for the file's "
+                                  "own grid; else <scenario>__<fields>-<digest of the configuration>)")
     p.add_argument("--parallel", type=int, help="local worker processes (default: [sweep].parallel or one per "
                                                 "core; 1 = no pool)")
     p.add_argument("--executor", choices=EXECUTORS, default="local",
-                   help="local process pool (default) or a Dask cluster (needs --scheduler)")
+                   help="local process pool (default) or a Dask cluster (--scheduler's, or a local one started for the sweep)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://10.0.0.5:8786")
     p.add_argument("--batch", type=int, help="at most this many runs stepped in lockstep per worker task "
                                              f"(default: [sweep].batch or {DEFAULT_BATCH}; 1 = each run alone)")
@@ -371,6 +459,9 @@ def register_cli(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPar
     p.add_argument("--controller", metavar="FILE.py:NAME",
                    help="sweep your own controller instead of the scenario's estimator + law (NAME(scenario) returns "
                         "it; see docs/user_controller.md)")
+    p.add_argument("--wall-timeout", type=float, metavar="SECONDS",
+                   help="wall-clock budget of each run (default: none); a run past it is stopped (SIGTERM, then "
+                        "SIGKILL) and recorded as failed")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=cmd_sweep)
     return p

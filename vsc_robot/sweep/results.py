@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -188,20 +189,20 @@ def completed_metrics(run_dir: Path, s: Scenario, keep: str, controller: str | N
         from vsc_robot.testbed import source_sha256
 
         try:
-            prov = json.loads((run_dir / "controller.json").read_text())
-        except (OSError, ValueError):
+            prov = json.loads(outputs.read_own(run_dir / "controller.json"))
+        except (OSError, ValueError, RecursionError):
             return None
         if (not isinstance(prov, dict) or prov.get("spec") != controller
                 or prov.get("source_sha256") != source_sha256(controller)):
             return None
         if outputs.verify_manifest(run_dir, run_files(keep) + ("controller.json",)) is not None:
             return None
-    elif (run_dir / "controller.json").exists() or outputs.verify_manifest(run_dir, run_files(keep)) is not None:
+    elif os.path.lexists(run_dir / "controller.json") or outputs.verify_manifest(run_dir, run_files(keep)) is not None:
         return None  # (a user's controller's run is not the scenario's own composition's)
-    try:
-        m = json.loads((run_dir / "metrics.json").read_text())
-        stored = json.loads((run_dir / "scenario.json").read_text())
-    except (OSError, ValueError):
+    try:  # vsc-robot's own files: never through a link (outputs.read_own)
+        m = json.loads(outputs.read_own(run_dir / "metrics.json"))
+        stored = json.loads(outputs.read_own(run_dir / "scenario.json"))
+    except (OSError, ValueError, RecursionError):
         return None
     if not isinstance(m, dict) or stored != json.loads(json.dumps(s.to_dict())):
         return None

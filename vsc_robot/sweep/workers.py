@@ -45,25 +45,30 @@ class Outcome:
     fatal: bool = False
 
 
-def execute_one(s: Scenario, runs_dir: str, name: str, keep: str, controller: str | None = None) -> Outcome:
+def execute_one(s: Scenario, runs_dir: str, name: str, keep: str, controller: str | None = None,
+                wall_timeout: float | None = None) -> Outcome:
     """Runs one scenario in a worker; any error becomes a failed outcome with its reason.
 
     ``controller``: a user's controller spec (``FILE.py:NAME``), made for ``s`` in the worker and run
-    instead of the scenario's composition. Top-level (picklable) so process pools and Dask workers can call it.
+    instead of the scenario's composition, in a child process of the worker
+    (:func:`vsc_robot.testbed.run_isolated`: a controller stuck in compiled code can still be stopped).
+    ``wall_timeout``: the run's wall-clock budget, s (None: none); past it the run fails with that reason.
+    Top-level (picklable) so process pools and Dask workers can call it.
     """
+    from vsc_robot import testbed
     from vsc_robot.run import run
 
     t0 = time.perf_counter()
     try:
         if controller:
-            from vsc_robot import testbed
-
             ctrl = testbed.load_controller(controller, s)
             res = testbed.write_controller_run(s, ctrl, runs_dir, name=name, record=keep == "recordings",
                                                keep_trajectory=keep != "metrics",
-                                               provenance=testbed.controller_provenance(controller, ctrl))
+                                               provenance=testbed.controller_provenance(controller, ctrl),
+                                               isolate=True, wall_timeout=wall_timeout)
         else:
-            res = run(s, runs_dir, name=name, record=keep == "recordings", keep_trajectory=keep != "metrics")
+            res = run(s, runs_dir, name=name, record=keep == "recordings", keep_trajectory=keep != "metrics",
+                      wall_timeout=wall_timeout)
     except OutputError as exc:  # the output directory is unusable: every later run would fail the same way
         return Outcome(name, "failed", str(exc), total_time_s=time.perf_counter() - t0, fatal=True)
     except Exception as exc:  # a sweep records every failure and carries on with the other runs
@@ -73,25 +78,28 @@ def execute_one(s: Scenario, runs_dir: str, name: str, keep: str, controller: st
 
 
 def execute_batch(scenarios: list[Scenario], runs_dir: str, names: list[str], keep: str,
-                  controllers: list[str | None] | None = None) -> list[Outcome]:
+                  controllers: list[str | None] | None = None, wall_timeout: float | None = None) -> list[Outcome]:
     """Runs scenarios in lockstep in a worker (:func:`vsc_robot.run.run_batch`); errors become failed outcomes.
 
     ``controllers``: per run, a user's controller spec or None (:class:`PlannedRun`); a user's controller
-    runs alone, in Python. Top-level (picklable) so process pools and Dask workers can call it.
+    runs alone, in Python. ``wall_timeout``: each run's wall-clock budget, s (a lockstep batch of R runs gets
+    R times it; past it, each of its runs is run alone with its own). Top-level (picklable) so process pools
+    and Dask workers can call it.
     """
     if controllers and any(controllers):
-        return [execute_one(s, runs_dir, n, keep, c) for s, n, c in zip(scenarios, names, controllers)]
+        return [execute_one(s, runs_dir, n, keep, c, wall_timeout) for s, n, c in zip(scenarios, names, controllers)]
     if len(scenarios) == 1:
-        return [execute_one(scenarios[0], runs_dir, names[0], keep)]
+        return [execute_one(scenarios[0], runs_dir, names[0], keep, None, wall_timeout)]
     from vsc_robot.run import run_batch
 
     t0 = time.perf_counter()
     try:
-        results = run_batch(scenarios, runs_dir, names, record=keep == "recordings", keep_trajectory=keep != "metrics")
+        results = run_batch(scenarios, runs_dir, names, record=keep == "recordings", keep_trajectory=keep != "metrics",
+                            wall_timeout=wall_timeout)
     except OutputError as exc:
         return [Outcome(n, "failed", str(exc), fatal=True) for n in names]
     except Exception:  # noqa: BLE001 - e.g. a write failed: each run alone, so each failure has its own reason
-        return [execute_one(s, runs_dir, n, keep) for s, n in zip(scenarios, names)]
+        return [execute_one(s, runs_dir, n, keep, None, wall_timeout) for s, n in zip(scenarios, names)]
     total = (time.perf_counter() - t0) / len(scenarios)
     return [Outcome(r.name, r.status, r.reason, r.metrics, False, r.wall_time_s, total, r.n_steps) for r in results]
 
@@ -210,12 +218,12 @@ def _warm_worker(sweep_pid: int | None = None) -> None:
 
 
 def _pool_task(scenarios: list[Scenario], runs_dir: str, names: list[str], keep: str,
-               controllers: list[str | None] | None = None) -> list[Outcome]:
+               controllers: list[str | None] | None = None, wall_timeout: float | None = None) -> list[Outcome]:
     """:func:`execute_batch` in a pool worker: a SIGTERM ends the worker once its temporaries are removed."""
     global _in_task
     _in_task = True
     try:
-        return execute_batch(scenarios, runs_dir, names, keep, controllers)
+        return execute_batch(scenarios, runs_dir, names, keep, controllers, wall_timeout)
     except _WorkerTerminated as exc:
         os._exit(int(exc.code or 143))  # no queue or thread clean-up: the pool is being torn down
     finally:
@@ -223,11 +231,11 @@ def _pool_task(scenarios: list[Scenario], runs_dir: str, names: list[str], keep:
 
 
 def _local_map(batches: list[list[PlannedRun]], runs_dir: Path, keep: str, workers: int,
-               on_done: Callable[[Outcome], None]) -> None:
+               on_done: Callable[[Outcome], None], wall_timeout: float | None = None) -> None:
     if workers == 1:
         for b in batches:  # in-process: no pool start-up for one worker
             for o in execute_batch([t.scenario for t in b], str(runs_dir), [t.name for t in b], keep,
-                                   [t.controller for t in b]):
+                                   [t.controller for t in b], wall_timeout):
                 on_done(o)
         return
     import multiprocessing as mp
@@ -240,7 +248,7 @@ def _local_map(batches: list[list[PlannedRun]], runs_dir: Path, keep: str, worke
         ctx.set_forkserver_preload(["vsc_robot.sweep"])
         os.environ[_WARM_ENV] = "1"
     try:
-        lost = _pool_map(ctx, batches, runs_dir, keep, workers, on_done)
+        lost = _pool_map(ctx, batches, runs_dir, keep, workers, on_done, wall_timeout)
     finally:
         os.environ.pop(_WARM_ENV, None)
     if lost:
@@ -248,7 +256,7 @@ def _local_map(batches: list[list[PlannedRun]], runs_dir: Path, keep: str, worke
         # at a time, each in a fresh pool, so a run that crashes its worker fails alone.
         print(f"sweep: a worker process died; retrying {len(lost)} run(s) one at a time", file=sys.stderr)
         for t in lost:
-            if _pool_map(ctx, [[t]], runs_dir, keep, 1, on_done):
+            if _pool_map(ctx, [[t]], runs_dir, keep, 1, on_done, wall_timeout):
                 on_done(Outcome(t.name, "failed", "worker process died while running it (twice)"))
 
 
@@ -272,7 +280,7 @@ def _start_method() -> str:
 
 
 def _pool_map(ctx: Any, batches: list[list[PlannedRun]], runs_dir: Path, keep: str, workers: int,
-              on_done: Callable[[Outcome], None]) -> list[PlannedRun]:
+              on_done: Callable[[Outcome], None], wall_timeout: float | None = None) -> list[PlannedRun]:
     """Runs the batches on a process pool; returns the runs lost to a dead worker (not reported)."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
@@ -282,7 +290,7 @@ def _pool_map(ctx: Any, batches: list[list[PlannedRun]], runs_dir: Path, keep: s
     lost: list[PlannedRun] = []
     try:
         futures = {pool.submit(_pool_task, [t.scenario for t in b], str(runs_dir), [t.name for t in b], keep,
-                               [t.controller for t in b]): b
+                               [t.controller for t in b], wall_timeout): b
                    for b in batches}
         for fut in as_completed(futures):
             try:
@@ -293,38 +301,94 @@ def _pool_map(ctx: Any, batches: list[list[PlannedRun]], runs_dir: Path, keep: s
             for o in outcomes:
                 on_done(o)
     except BaseException:
-        _stop_pool(pool)
+        from vsc_robot.testbed import _interrupts_held
+
+        with _interrupts_held():  # a second Ctrl-C must not cut the workers' stop short
+            _stop_pool(pool)
         raise
     pool.shutdown(wait=True)
     order = {t.name: i for i, t in enumerate(t for b in batches for t in b)}
     return sorted(lost, key=lambda t: order[t.name])
 
 
-def _stop_pool(pool: Any) -> None:
-    """Cancels what has not started and stops the workers now (SIGTERM: each removes its temporary first)."""
+#: Seconds pool workers get to end after SIGTERM (a worker stops its run's child process, 2 s at most, and
+#: removes its temporary) before they are killed (SIGKILL).
+STOP_WORKERS_S = 5.0
+
+
+def _stop_pool(pool: Any, grace: float = STOP_WORKERS_S) -> None:
+    """Cancels what has not started and stops the workers now: SIGTERM (each removes its temporary first),
+    then SIGKILL for any still alive after ``grace`` seconds (one stuck in compiled code)."""
     procs = list((getattr(pool, "_processes", None) or {}).values())
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in procs:
         with contextlib.suppress(Exception):
             proc.terminate()
+    deadline = time.monotonic() + grace
     for proc in procs:
         with contextlib.suppress(Exception):
-            proc.join(timeout=30)
+            proc.join(timeout=max(0.0, deadline - time.monotonic()))
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            if proc.is_alive():
+                proc.kill()
+                proc.join(timeout=2.0)
 
 
-def _dask_map(tasks: list[PlannedRun], runs_dir: Path, keep: str, scheduler: str, max_batch: int,
-              on_done: Callable[[Outcome], None]) -> None:
+#: Seconds to wait for a Dask scheduler to answer.
+DASK_CONNECT_S = 10.0
+
+
+def check_scheduler(address: str) -> str:
+    """A Dask scheduler address, ``PROTOCOL://HOST:PORT`` (or ``HOST:PORT``), with a port in 1..65535; one line
+    naming ``--scheduler`` otherwise."""
+    import re
+
+    m = re.fullmatch(r"(?:(tcp|tls|ws|wss|ucx|inproc)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):(\d{1,5})", address or "")
+    if m is None or not 1 <= int(m[3]) <= 65535:
+        raise ScenarioError(f"--scheduler: expected a Dask scheduler address PROTOCOL://HOST:PORT with a port in "
+                            f"1..65535, e.g. tcp://127.0.0.1:8786 (got {address!r})")
+    return address
+
+
+def _dask_client(client_cls, scheduler: str):
+    """A client of ``scheduler``, or a one-line error naming ``--scheduler`` when none answers in time."""
+    check_scheduler(scheduler)
+    try:
+        return client_cls(scheduler, set_as_default=False, timeout=DASK_CONNECT_S)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ScenarioError(f"--scheduler {scheduler}: no Dask scheduler answered within {DASK_CONNECT_S:g} s "
+                            f"({type(exc).__name__}); start one (dask scheduler) or check the address") from None
+
+
+def _local_cluster(n_workers: int | None = None):
+    """A Dask cluster on this machine (``--executor dask`` without ``--scheduler``): one single-threaded worker
+    process per core, no dashboard. What a real cluster gives (hosts, a shared directory) is in
+    ``docs/distributed.md``."""
+    from distributed import LocalCluster
+
+    return LocalCluster(n_workers=n_workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                        host="127.0.0.1", dashboard_address=None)  # loopback only: nothing listens outside
+
+
+def _dask_map(tasks: list[PlannedRun], runs_dir: Path, keep: str, scheduler: str | None, max_batch: int,
+              on_done: Callable[[Outcome], None], wall_timeout: float | None = None) -> None:
+    """Runs the tasks on the Dask scheduler at ``scheduler``, or on a local cluster started here when None."""
     try:
         from distributed import Client, as_completed
     except ImportError:
         raise ScenarioError("--executor dask: needs dask.distributed (pip install 'vsc-robot[dask]')") from None
     # Workers write into runs_dir themselves: it must be on a file system they all share.
-    with Client(scheduler, set_as_default=False) as client:
+    with contextlib.ExitStack() as stack:
+        if scheduler is None:
+            client = stack.enter_context(Client(stack.enter_context(_local_cluster()), set_as_default=False))
+        else:
+            client = stack.enter_context(_dask_client(Client, scheduler))
         # As many batches as the cluster has worker threads (at most max_batch runs each).
         slots = sum(w.get("nthreads", 1) for w in client.scheduler_info().get("workers", {}).values())
         batches = plan_batches(tasks, max(1, slots), max_batch)
         futures = {client.submit(execute_batch, [t.scenario for t in b], str(runs_dir.resolve()), [t.name for t in b],
-                                 keep, [t.controller for t in b], key=f"vsc-batch-{runs_dir.parent.name}-{b[0].name}-{time.time_ns()}",
+                                 keep, [t.controller for t in b], wall_timeout, key=f"vsc-batch-{runs_dir.parent.name}-{b[0].name}-{time.time_ns()}",
                                  pure=False): b
                    for b in batches}
         try:
