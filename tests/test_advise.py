@@ -162,7 +162,8 @@ def test_a_2ms_delay_raises_the_error_floor_but_not_the_smallest_usable_eps(nois
     assert delayed["best_error"] > 1.3 * plain["best_error"]
     assert delayed["best_eps"] == plain["best_eps"]
     assert delayed["eps_range"][0] == plain["eps_range"][0] == 0.000625
-    assert (tmp_path / "advise_eps_noise_sweep__delay=0.002" / "advice.json").is_file()
+    (d,) = tmp_path.glob("advise_eps_noise_sweep__delay=0.002-*")  # names carry a digest of the overrides
+    assert (d / "advice.json").is_file()
 
 
 # ----------------------------------------------------------------------------------------- command line
@@ -175,7 +176,7 @@ def test_cli_writes_advice_json_and_png_and_prints_the_advice(tmp_path, capsys):
     assert cli.main(["advise", *TINY, "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "best eps =" in out and "small eps limited by:" in out
-    d = tmp_path / "advise_oh1994_two_link__duration=0.3,window=0.1_0.3"
+    (d,) = tmp_path.glob("advise_oh1994_two_link__duration=0.3,window=0.1_0.3-*")
     a = json.loads((d / "advice.json").read_text())
     assert a["eps_grid"] == [0.01, 0.005, 0.0025] and a["window"] == [0.1, 0.3] and a["duration"] == 0.3
     assert a["eps_range"][0] <= a["best_eps"] <= a["eps_range"][1] and a["limited_by"] == "none"

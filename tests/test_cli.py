@@ -6,13 +6,15 @@ import sys
 
 import pytest
 
+from vsc_robot import scenario
 from vsc_robot.cli import main
+from vsc_robot.run import run_name
 
 
 def test_run_writes_metrics_and_recording(tmp_path, capsys):
     assert main(["run", "--duration", "0.5", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    run_dir = tmp_path / "oh1994_two_link__duration=0.5"
+    run_dir = tmp_path / run_name(scenario.load("oh1994_two_link"), {"sim.duration": 0.5})
     m = json.loads((run_dir / "metrics.json").read_text())
     for key in ("tracking_error_max", "tracking_error_rms", "peak_velocity", "peak_velocity_estimate",
                 "peak_torque", "saturated_fraction", "reaching_time", "torque_total_variation_per_s", "name",
@@ -76,7 +78,7 @@ def test_infeasible_design_is_a_one_line_error(tmp_path, capsys):
 
 def test_report_subcommand_on_a_run(tmp_path, capsys):
     assert main(["run", "--duration", "0.3", "--no-recording", "--out", str(tmp_path)]) == 0
-    run_dir = tmp_path / "oh1994_two_link__duration=0.3"
+    run_dir = tmp_path / run_name(scenario.load("oh1994_two_link"), {"sim.duration": 0.3})
     assert main(["report", str(run_dir)]) == 0
     assert len(list((run_dir / "figures").glob("*.png"))) >= 4
     assert main(["report", str(tmp_path / "nothing_here")]) == 2

@@ -306,7 +306,7 @@ def test_a_controller_file_runs_from_the_command_line_into_a_run_directory_repor
     assert main(["run", "oh1994_two_link", "--controller", f"{src}:make", "--duration", "1.5",
                  "--out", str(out)]) == 0
     assert "user controller pd" in capsys.readouterr().out
-    run_dir = out / "oh1994_two_link__duration=1.5,controller=make"
+    (run_dir,) = out.glob("oh1994_two_link__duration=1.5,controller=my_controller.make-*")
     prov = json.loads((run_dir / "controller.json").read_text())
     assert prov["spec"] == f"{src}:make"
     assert prov["source_sha256"] == hashlib.sha256(src.read_bytes()).hexdigest()  # which code made this run
@@ -348,7 +348,7 @@ def test_a_sweep_of_a_users_controller_runs_it_at_every_point_and_never_passes_f
     common = dict(grid=[("plant.payload", [0.0, 1.2])], overrides={"sim.duration": 0.6, "sim.window": [0.3, 0.6]},
                   out_root=tmp_path / "out", parallel=2, progress=False, keep="metrics")
     res = sweep("oh1994_two_link", controller=f"{src}:make", **common)
-    assert res.directory.name == "oh1994_two_link__controller=make" and res.n_failed == 0
+    assert res.directory.name.startswith("oh1994_two_link__payload-") and res.n_failed == 0
     for p, row in zip((0.0, 1.2), res.rows):
         s = scenario.load("oh1994_two_link", {**common["overrides"], "plant.payload": p})
         m = metrics.compute(vsc_robot.run_controller(s, vsc_robot.load_controller(f"{src}:make", s)), s)
@@ -356,7 +356,7 @@ def test_a_sweep_of_a_users_controller_runs_it_at_every_point_and_never_passes_f
                                                                                             rel=1e-12)
     assert all(o.metrics["law"] is None and o.metrics["controller"] == "user controller pd" for o in res.outcomes)
     # The scenario's own composition, swept into the same directory, runs afresh: a user's run is not its run.
-    again = sweep("oh1994_two_link", name="oh1994_two_link__controller=make", **common)
+    again = sweep("oh1994_two_link", name=res.directory.name, **common)
     assert again.n_executed == 2 and again.n_skipped == 0
     assert all(o.metrics["law"] == "oh1994" for o in again.outcomes)
 

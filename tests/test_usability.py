@@ -23,6 +23,7 @@ from vsc_robot.chapters import ch2, ch3
 from vsc_robot.cli import main
 from vsc_robot.design_report import design_report, format_design_report
 from vsc_robot.report import error_metric, report
+from vsc_robot.run import run_name
 from vsc_robot.sweep import Outcome, _Progress, format_table, sweep
 
 REPO = Path(__file__).resolve().parent.parent
@@ -55,7 +56,7 @@ def _metric_row(out: str, key: str) -> list[str]:
 def test_run_prints_units_windows_warnings_and_its_design(tmp_path, capsys):
     assert main(["run", "--duration", "0.5", "--no-recording", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    m = json.loads((tmp_path / "oh1994_two_link__duration=0.5" / "metrics.json").read_text())
+    m = json.loads((tmp_path / run_name(scenario.load("oh1994_two_link"), {"sim.duration": 0.5}) / "metrics.json").read_text())
     for key in ("tracking_error_max", "tracking_error_rms", "peak_torque", "torque_total_variation_per_s"):
         row = _metric_row(out, key)  # "name (unit)  window  joint 1  joint 2"
         assert row[-2:] == [tables.significant(x) for x in m[key]], (key, row)
@@ -451,7 +452,7 @@ def test_export_writes_every_array_as_csv_that_reads_back_exactly(tmp_path, monk
 
     monkeypatch.chdir(tmp_path)
     assert main(["run", "--duration", "0.2", "--no-recording"]) == 0
-    run_dir = tmp_path / "runs" / "oh1994_two_link__duration=0.2"
+    run_dir = tmp_path / "runs" / run_name(scenario.load("oh1994_two_link"), {"sim.duration": 0.2})
     assert main(["export", str(run_dir)]) == 0
     assert "wrote" in capsys.readouterr().out
     traj = Trajectory.load(run_dir / "trajectory.npz")
