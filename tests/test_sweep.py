@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from vsc_robot import metrics, scenario, sweep
+from vsc_robot.errors import OutputError
 from vsc_robot.errors import ScenarioError
 from vsc_robot.run import simulate_scenario
 
@@ -150,6 +151,12 @@ def test_a_result_of_another_scenario_is_not_reused(tmp_path):
                         progress=False)
     same = sweep.sweep(BASE, grid=grid, overrides=SHORT, out_root=tmp_path, name="s", parallel=1, record=False,
                        progress=False)
+    # Another configuration into the same directory is refused, naming --name (its sweep.json says what it holds)...
+    with pytest.raises(OutputError, match="another configuration .*--name"):
+        sweep.sweep(BASE, grid=grid, overrides={**SHORT, "estimator.eps": 0.01}, out_root=tmp_path, name="s",
+                    parallel=1, record=False, progress=False)
+    # ... and without its sweep.json, each run's own scenario.json still keeps another scenario's result out.
+    (tmp_path / "sweeps" / "s" / "sweep.json").unlink()
     other = sweep.sweep(BASE, grid=grid, overrides={**SHORT, "estimator.eps": 0.01}, out_root=tmp_path, name="s",
                         parallel=1, record=False, progress=False)
     assert (first.n_executed, same.n_executed, other.n_executed) == (1, 0, 1)
