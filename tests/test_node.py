@@ -25,6 +25,7 @@ import pytest
 
 from vsc_robot import scenario, testbed
 from vsc_robot.cli import main
+from vsc_robot.node import delay
 from vsc_robot.node import protocol as P
 from vsc_robot.node.client import NodeError, write_node_run
 from vsc_robot.run import simulate_scenario
@@ -500,6 +501,16 @@ def test_a_c_node_runs_bit_for_bit_like_the_same_law_in_process(tmp_path, capsys
 
 # -------------------------------------------------------------------------------------------------- real time
 
+def test_drawn_round_trips_apply_each_command_from_the_first_deadline_it_meets():
+    h = 1e-3
+    rtt = np.random.default_rng(3).choice([2e-4, 9e-4, 1e-3, 1.5e-3, 3.2e-3, 7e-3], size=400)
+    lags = delay.lags_from_round_trips(rtt, h)
+    for k in range(400):  # brute force: the newest j <= k that arrived by the deadline t_k + h
+        arrived = [j for j in range(k + 1) if j * h + rtt[j] <= (k + 1) * h + 1e-15]
+        assert lags[k] == k - (max(arrived) if arrived else -1), k
+    assert lags[0] == (0 if rtt[0] <= h else 1)
+
+
 RT = ["--set", "controller.control_dt=0.001", "--duration", "0.5"]
 S_RT = scenario.load("oh1994_two_link", {"controller.control_dt": 0.001, "sim.duration": 0.5})
 
@@ -522,13 +533,27 @@ def test_realtime_slow_steps_are_missed_held_and_counted(user_file, tmp_path):
     with Node(["oh1994_two_link", "--bind", address, *RT, "--controller", f"{user_file}:stateless",
                "--idle-exit", "60"], env={"VSC_TEST_SLOW": "100-104:0.0025"}):
         res = write_node_run(S_RT, address, tmp_path, mode="realtime", max_misses=200, record=False)
-    b, m = load_run(res.directory)
-    missed = check_newest_or_held(user_file, b)
-    assert m["node_misses"] == missed >= 5 and m["node_longest_miss_streak"] >= 3
-    assert np.all(b.signals["node_delay"][100:105] > 0) and m["node_rtt_max_s"] >= 0.0025
-    assert m["node_mode"] == "realtime" and m["node_max_misses"] == 200
-    # the wall clock paced the run: 501 steps of 1 ms
-    assert res.wall_time_s >= 0.45
+        b, m = load_run(res.directory)
+        missed = check_newest_or_held(user_file, b)
+        assert m["node_misses"] == missed >= 5 and m["node_longest_miss_streak"] >= 3
+        assert np.all(b.signals["node_delay"][100:105] > 0) and m["node_rtt_max_s"] >= 0.0025
+        assert m["node_mode"] == "realtime" and m["node_max_misses"] == 200
+        assert res.wall_time_s >= 0.45  # the wall clock paced the run: 501 steps of 1 ms
+        # Its delays replayed in lockstep against the same node reproduce it bit for bit; without them, not.
+        replay = write_node_run(S_RT, address, tmp_path / "replay", lags=delay.lags_from_run(res.directory, 1e-3, 501),
+                                record=False)
+        plain = write_node_run(S_RT, address, tmp_path / "plain", record=False)
+        hist = [write_node_run(S_RT, address, tmp_path / f"hist{i}", record=False, lags=delay.lags_from_histogram(
+            res.directory, 1e-3, 501, S_RT.seed)) for i in range(2)]
+    r, mr = load_run(replay.directory)
+    assert_same_run(b, r, [])
+    assert np.array_equal(r.signals["node_delay"], b.signals["node_delay"]) and mr["node_delayed_steps"] == missed
+    assert not np.array_equal(load_run(plain.directory)[0].tau_cmd, b.tau_cmd)
+    # Drawn from its round-trip histogram with the scenario's seed: the same run twice, with delays applied.
+    h0, h1 = (load_run(x.directory) for x in hist)
+    assert_same_run(h0[0], h1[0], [])
+    assert h0[1]["node_delayed_steps"] > 0 and h0[1]["node_delay_source"] == "a given delay sequence"
+    check_newest_or_held(user_file, h0[0])
 
 
 @pytest.mark.slow

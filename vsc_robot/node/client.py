@@ -80,7 +80,8 @@ class NodeController:
     """
 
     def __init__(self, address: str, s, n_joints: int, *, mode: str = "lockstep",
-                 watchdog_s: float = DEFAULT_WATCHDOG_S, max_misses: int = DEFAULT_MAX_MISSES):
+                 watchdog_s: float = DEFAULT_WATCHDOG_S, max_misses: int = DEFAULT_MAX_MISSES,
+                 lags: np.ndarray | None = None):
         from vsc_robot.simulate import n_control_steps
 
         if mode not in P.MODES:
@@ -95,6 +96,15 @@ class NodeController:
         self.h = s.control_dt
         self.n_steps = n_control_steps(s.sim.duration, s.control_dt)
         self.digest = P.scenario_hash(s)
+        if lags is not None:
+            if mode != "lockstep":
+                raise ScenarioError("--replay-delays / --delay-histogram: a lockstep run's option (real time has "
+                                    "its own delays)")
+            lags = np.asarray(lags, np.int64)
+            if lags.shape != (self.n_steps,):
+                raise ScenarioError(f"delay sequence of {lags.shape[0]} steps for a run of {self.n_steps}")
+        self.lags = lags
+        self.delay_source = "realtime" if mode == "realtime" else "none"
         try:
             self.channel = channel_mod.connect(address, self.watchdog_s)
         except channel_mod.ChannelClosed as exc:
@@ -116,7 +126,9 @@ class NodeController:
         self.sent_ns = np.zeros(self.n_steps, np.int64)
         self.rtt = np.zeros(self.n_steps)
         self.compute = np.zeros(self.n_steps)
-        self.delay = np.zeros(self.n_steps)
+        self.delay = np.zeros(self.n_steps) if lags is None else lags * self.h
+        self.history = None if lags is None else np.zeros((self.n_steps, self.n * (1 + self.m)))
+        self.compute_hist = None if lags is None else np.zeros(self.n_steps, np.int64)
         self.missed = np.zeros(self.n_steps, bool)
         self.late_commands = 0
         self.sim_late_steps = 0
@@ -249,7 +261,17 @@ class NodeController:
             step, compute_ns, body = self._decode(record, k, t)
             if step != k:
                 raise NodeError(f"node {self.address} answered step {step} to step {k} (t = {t:.4f} s)")
-            self._apply(k, body, compute_ns)
+            if self.lags is None:
+                self._apply(k, body, compute_ns)
+            else:  # the transport's delay fed back: the command of step k - lag_k (none yet: zero torque)
+                self.history[k] = body
+                self.compute_hist[k] = compute_ns
+                j = k - int(self.lags[k])
+                if j >= 0:
+                    self._apply(j, self.history[j], int(self.compute_hist[j]))
+                else:
+                    self.tau[:] = 0.0
+                    self._signals[:self.m] = 0.0
             rtt = (arrived - self.sent_ns[k]) * 1e-9
             self.compute[k] = compute_ns * 1e-9
         else:
@@ -334,7 +356,10 @@ class NodeController:
                 "node_misses": int(self.missed[:k].sum()), "node_longest_miss_streak": int(self.longest_streak),
                 "node_max_misses": self.max_misses if self.mode == "realtime" else None,
                 "node_late_commands": int(self.late_commands),
-                "node_sim_late_steps": int(self.sim_late_steps) if self.mode == "realtime" else None}
+                "node_sim_late_steps": int(self.sim_late_steps) if self.mode == "realtime" else None,
+                "node_delay_source": self.delay_source,
+                "node_delay_mean_s": float(self.delay[:k].mean()) if k else None,
+                "node_delayed_steps": int((self.delay[:k] > 0).sum())}
 
     def close(self, status: int = 0) -> None:
         """Tells the node the session is over (BYE) and closes the channel."""
@@ -366,18 +391,24 @@ def format_figures(m: dict) -> str:
         line += (f"; misses {m['node_misses']} of {m['node_steps']} (longest streak {m['node_longest_miss_streak']}, "
                  f"limit {m['node_max_misses']}), late commands {m['node_late_commands']}; simulator late "
                  f"{m['node_sim_late_steps']} steps")
+    elif m.get("node_delay_source") not in (None, "none"):
+        line += (f"; delays fed back ({m['node_delay_source']}): {m['node_delayed_steps']} of {m['node_steps']} steps "
+                 f"applied late, mean delay {ms(m['node_delay_mean_s'])} ms")
     return line
 
 
 def write_node_run(s, address: str, out_root: str | Path, *, name: str | None = None, mode: str = "lockstep",
                    watchdog_s: float = DEFAULT_WATCHDOG_S, max_misses: int = DEFAULT_MAX_MISSES, record: bool = True,
-                   keep_trajectory: bool = True):
+                   keep_trajectory: bool = True, lags: np.ndarray | None = None, delay_source: str | None = None):
     """Runs scenario ``s`` against the node at ``address`` and writes the run directory, atomically.
 
     The directory is a run's (scenario.json, metrics.json with the ``node_*`` figures, trajectory.npz
     with the node signals, recording.rrd) plus ``controller.json`` naming the node. A node error
     (stall, death, garbage, refusal, too many misses) raises :class:`NodeError` and writes nothing; a
     diverged run writes ``failed.json`` like any run.
+
+    ``lags`` (lockstep only; :mod:`vsc_robot.node.delay`) applies at step k the command of step
+    k - lags[k], the transport's delay fed back; ``delay_source`` says where it came from.
 
     Returns:
         The :class:`vsc_robot.run.RunResult`.
@@ -394,7 +425,10 @@ def write_node_run(s, address: str, out_root: str | Path, *, name: str | None = 
     preflight.check_memory(s.sim.duration, s.control_dt, len(s.initial.e0) // 2 or 1)
     rig = build_mod.build_rig(s)
     preflight.check_run(out_root, name, s.sim.duration, s.control_dt, rig.plant.n_joints)
-    node = NodeController(address, s, rig.plant.n_joints, mode=mode, watchdog_s=watchdog_s, max_misses=max_misses)
+    node = NodeController(address, s, rig.plant.n_joints, mode=mode, watchdog_s=watchdog_s, max_misses=max_misses,
+                          lags=lags)
+    if lags is not None:
+        node.delay_source = delay_source or "a given delay sequence"
     w = node.welcome
     info = {"controller": w.label, "estimator": w.estimator or None, "law": w.law or None, "reads_true_state": False,
             "node": address, "node_mode": mode}
@@ -448,6 +482,13 @@ def add_run_args(p) -> None:
     p.add_argument("--watchdog", type=float, default=DEFAULT_WATCHDOG_S, metavar="SECONDS",
                    help=f"with --node: longest wait for the node's handshake and, in lockstep, each command "
                         f"(default {DEFAULT_WATCHDOG_S:g} s)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--replay-delays", metavar="RUN_DIR",
+                   help="with --node (lockstep): apply each step's command as late as a recorded run's node_delay says "
+                        "(a real-time run's record: reproduces it bit for bit)")
+    g.add_argument("--delay-histogram", metavar="RUN_DIR",
+                   help="with --node (lockstep): draw each command's round trip from a run's node_rtt record, with the "
+                        "scenario's seed; a command is applied from the first deadline it meets")
     p.add_argument("--max-misses", type=int, default=DEFAULT_MAX_MISSES, metavar="N",
                    help=f"with --node --mode realtime: consecutive missed deadlines that abort the run (default "
                         f"{DEFAULT_MAX_MISSES}, libfranka's)")
@@ -466,11 +507,25 @@ def cmd_run_node(args, s, ov: dict, prepare_out, format_summary) -> int:
     if getattr(args, "controller", None):
         raise ScenarioError("--node and --controller: give one (the node serves the controller: vsc-robot node "
                             "SCENARIO --bind ADDRESS --controller FILE.py:NAME)")
+    from vsc_robot.node import delay
+    from vsc_robot.simulate import n_control_steps
+
     channel_mod.parse_address(args.node)
-    name = run_name(s, {**ov, "node": args.mode})
+    lags, source, tag = None, None, {}
+    replay, hist = getattr(args, "replay_delays", None), getattr(args, "delay_histogram", None)
+    if (replay or hist) and args.mode != "lockstep":
+        raise ScenarioError("--replay-delays / --delay-histogram: with --mode lockstep only (real time has its own "
+                            "delays)")
+    n_steps = n_control_steps(s.sim.duration, s.control_dt)
+    if replay:
+        lags, source, tag = delay.lags_from_run(replay, s.control_dt, n_steps), f"replay {replay}", {"delays": "replay"}
+    elif hist:
+        lags = delay.lags_from_histogram(hist, s.control_dt, n_steps, s.seed)
+        source, tag = f"histogram of {hist}, seed {s.seed}", {"delays": "histogram"}
+    name = run_name(s, {**ov, "node": args.mode, **tag})
     prepare_out(args.out)
     res = write_node_run(s, args.node, args.out, name=name, mode=args.mode, watchdog_s=args.watchdog,
-                         max_misses=args.max_misses, record=not args.no_recording)
+                         max_misses=args.max_misses, record=not args.no_recording, lags=lags, delay_source=source)
     if res.status != "ok":
         print(f"run {name}: FAILED: {res.reason}", file=sys.stderr)
         return 1
