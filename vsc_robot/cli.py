@@ -200,6 +200,26 @@ def cmd_design(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_certify(args: argparse.Namespace) -> int:
+    import time
+
+    from vsc_robot import scenario
+    from vsc_robot.certify import certify, format_certificate, parse_interval, write_certificate
+
+    t0 = time.perf_counter()
+    from vsc_robot.outputs import check_target
+
+    s = scenario.load(args.scenario or scenario.DEFAULT_SCENARIO, overrides_from_args(args))
+    interval = parse_interval(args.payload) if args.payload else None
+    _prepare_out(args.out)
+    check_target(args.out, f"certify_{s.name}")  # refused before any work, not after it
+    cert = certify(s, interval, falsification=not args.no_search, thesis=not args.no_thesis)
+    print(format_certificate(cert))
+    out = write_certificate(cert, args.out)
+    print(f"wrote {out}/certificate.json, certificate.png ({time.perf_counter() - t0:.1f} s wall, compile included)")
+    return 0 if cert["certified"] else 1
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from vsc_robot.report import report
 
@@ -454,6 +474,15 @@ def build_parser() -> argparse.ArgumentParser:
     add_scenario_args(p)
     p.add_argument("--out", default=Path("runs"), type=Path, help="where design_<name>.json goes (default: runs/)")
     p.set_defaults(func=cmd_design)
+
+    p = sub.add_parser("certify", help="certify a payload interval for the robust law (and the thesis' condition), "
+                       "then try to break the certificate by a closed-loop search")
+    add_scenario_args(p)
+    p.add_argument("--payload", help="payload interval LO:HI, kg (default: the scenario's nominal.payload_min:max)")
+    p.add_argument("--out", default=Path("runs"), type=Path, help="output root (default: runs/): certify_<name>/")
+    p.add_argument("--no-search", action="store_true", help="skip the falsification search")
+    p.add_argument("--no-thesis", action="store_true", help="skip the thesis' condition (Assumption 4.1)")
+    p.set_defaults(func=cmd_certify)
 
     p = sub.add_parser("report", help="PNG figures of a run or sweep directory")
     p.add_argument("path", type=Path, help="a run directory (runs/<name>) or a sweep directory")

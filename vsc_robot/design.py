@@ -831,7 +831,10 @@ class RobustDesign:
         mismatch_parts: The bound's terms (``payload``, ``link_mass``, ``armature``, ``friction``,
             ``coriolis``, ``delay``), each shape (n,), N m; they add up to ``mismatch``.
         torque_nominal_max: max |H0 qdd_r + C0 qd_r + g0 + f0| over every projected estimate, N m.
-        torque_worst: torque_nominal_max + k: a bound on every torque the law can command, N m.
+        torque_worst: min(L, torque_nominal_max + k): a bound on every torque the law commands, N m.
+        torque_needed: The worst-case torque the design needs: max |plant torque| over the region, the
+            payloads and the uncertainties, plus the margin eta = k - max |Delta|, N m. ``effort_limit``
+            holds when it fits under L: then the clamped law keeps its sliding condition.
         torque_limit: The effort limits, N m (inf where none).
         error_bound: phi_i / Lambda_i (with the integral: phi_i times the L1 norm of p / (p^2 + Lambda p +
             k_I)), rad: the boundary-layer bound of the position error (Slotine & Li 1991, sec. 7.2).
@@ -857,6 +860,7 @@ class RobustDesign:
     mismatch_parts: dict[str, np.ndarray]
     torque_nominal_max: np.ndarray
     torque_worst: np.ndarray
+    torque_needed: np.ndarray
     torque_limit: np.ndarray
     error_bound: np.ndarray
     region: tuple[list, list, float]
@@ -922,7 +926,7 @@ def _robust_samples(rng, path, n: int, count: int, cz: float, cs: float, zlim: f
 
 
 def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
-                         payload_range: tuple[float, float] | None = None) -> RobustDesign:
+                         payload_range: tuple[float, float] | None = None, refine_iters: int = 15) -> RobustDesign:
     """The ``robust_torque`` design of a scenario from what its ``[nominal]`` states (never the plant's values).
 
     Over the region the loop stays in (the path, |e1| <= c_z, |s| <= c_s, |k_I z| <= z_lim; seeded
@@ -933,14 +937,16 @@ def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
                      + c_s sum_j |C0_ij(q, qd_r)| + tau_loop |d tau_ff,i / dt|
 
     P the torque of a unit payload, Y_ij link j's torque at joint i (payload and rotor inertia
-    excluded), d_j the link mass uncertainty, da the rotor-inertia uncertainty, C0(q, qd_r) s =
-    C(q, s) qd_r (Pinocchio's C is symmetric in its two velocity arguments) and the last term the
+    excluded), d_j the link mass uncertainty, da the rotor-inertia uncertainty, C(q, qd_r) s =
+    C(q, s) qd_r the plant's (Pinocchio's C is symmetric in its two velocity arguments; bounded at the
+    payload's ends plus each link's share times d_j) and the last term the
     feed-forward's change over the loop's delay. The payload term is exact at the interval's ends
     (the torque is affine in the payload mass). Then k_i = (1 + rt_margin) max |Delta_i|, G_i =
     w_v H_ii,min (the smallest H_ii over the region, the payloads and the uncertainties) with w_v =
-    0.5 / tau_loop unless ``rt_loop_bandwidth`` is set, phi_i = k_i / G_i.
+    (pi / 4) / tau_loop unless ``rt_loop_bandwidth`` is set (the velocity loop H s' = -G s behind the
+    delay tau_loop crosses over at G / H <= w_v with at least 45 deg of phase margin), phi_i = k_i / G_i.
 
-    Conditions (ratios <= 1): ``effort_limit`` (torque_worst / limit), ``region_s`` (phi / c_s: the
+    Conditions (ratios <= 1): ``effort_limit`` (torque_needed / limit), ``region_s`` (phi / c_s: the
     boundary layer inside the region), ``region_e1`` (error bound / c_z).
 
     Args:
@@ -949,6 +955,7 @@ def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
         path: Its desired path.
         n_samples: Region samples.
         payload_range: (m_min, m_max) to design for, kg (default: the scenario's).
+        refine_iters: L-BFGS-B iterations of the refinement from each worst sample (0: samples only).
 
     Returns:
         The design (``feasible`` False with ``reasons`` when a condition fails; never raises for that).
@@ -972,15 +979,7 @@ def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
     vs = float(c.rt_friction_velocity)
     limit = (np.asarray(s.plant.torque_limit, float) if s.plant.torque_limit else np.full(n, np.inf))
     tau_loop = loop_delay(s)
-    w_v = float(c.rt_loop_bandwidth) or 0.5 / tau_loop
-
-    rng = np.random.default_rng([s.seed, 22])
-    t, e1p, sv, iz = _robust_samples(rng, path, n, n_samples, cz, cs, zlim)
-    th, thd, thdd = path(t)
-    q = th + e1p
-    qd_r = thd - lam * e1p - iz
-    e2p = sv - lam * e1p - iz
-    qdd_r = thdd - lam * e2p - ki * e1p
+    w_v = float(c.rt_loop_bandwidth) or (math.pi / 4.0) / tau_loop  # 45 deg phase margin: w tau = pi / 4
 
     # The models the bound is linear in: links only (payload 0, no rotor inertia), a unit payload.
     base = nominal_model(s, payload=0.0).model
@@ -996,37 +995,75 @@ def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
         link_models.append(mj)
     nom_m = nominal.model
     datas = {id(m): m.createData() for m in [base, unit, nom_m, *link_models]}
-
-    def rnea(m, i):
-        return pin.rnea(m, datas[id(m)], q[i], qd_r[i], qdd_r[i])
-
-    tau_nom = np.empty((n_samples, n))
-    pay = np.empty((n_samples, n))
-    ylink = np.zeros((n_samples, n))
-    cor = np.empty((n_samples, n))
-    h_min = np.full(n, np.inf)
     dnom = datas[id(nom_m)]
-    for i in range(n_samples):
-        tau_nom[i] = rnea(nom_m, i)
-        pay[i] = rnea(unit, i) - rnea(base, i)
-        for j, mj in enumerate(link_models):
-            ylink[i] += dm[j] * np.abs(rnea(mj, i))
-        cmat = pin.computeCoriolisMatrix(nom_m, dnom, q[i], qd_r[i])
-        cor[i] = np.abs(cmat) @ cs
-        # The smallest H_ii the plant can have here: links (1 - d) lighter, lightest payload, rotor a0 - da.
-        hd = np.diag(pin.crba(nom_m, dnom, q[i]))
-        dh = np.diag(pin.crba(unit, datas[id(unit)], q[i])) - np.diag(pin.crba(base, datas[id(base)], q[i]))
-        links = hd - a0 - m0 * dh
-        h_min = np.minimum(h_min, links * (1.0 - dm) + lo * dh + np.maximum(a0 - da, 0.0))
-    f0 = fv0 * thd + fc0 * np.tanh(thd / vs)
-    tau_ff = tau_nom + f0
 
-    # Friction residual f0 - f(qd) + F_v s (module docstring of vsc_robot.laws.robust_torque).
-    visc = fv0 * np.abs(lam * e1p + iz) + dfv * np.abs(qd_r)
-    th_tanh = fc0 * np.tanh(thd / vs)
-    known = np.abs(qd_r) > cs  # qd = qd_r + s has the sign of qd_r
-    coul = np.where(known, np.abs(th_tanh - fc0 * np.sign(qd_r)) + dfc, np.abs(th_tanh) + fc0 + dfc)
-    arm = da * np.abs(qdd_r)
+    def evaluate(t, e1p, sv, iz):
+        """Every term of the bound at the region points (t, e1p, s, k_I z), shapes (count,) and (count, n)."""
+        th, thd, thdd = path(t)
+        q = th + e1p
+        qd_r = thd - lam * e1p - iz
+        e2p = sv - lam * e1p - iz
+        qdd_r = thdd - lam * e2p - ki * e1p
+        count = len(t)
+        out = {k: np.zeros((count, n)) for k in ("tau_ff", "payload", "link_mass", "coriolis", "h_min")}
+        for i in range(count):
+            args = (q[i], qd_r[i], qdd_r[i])
+            out["tau_ff"][i] = pin.rnea(nom_m, dnom, *args)
+            out["payload"][i] = pin.rnea(unit, datas[id(unit)], *args) - pin.rnea(base, datas[id(base)], *args)
+            for j, mj in enumerate(link_models):
+                out["link_mass"][i] += dm[j] * np.abs(pin.rnea(mj, datas[id(mj)], *args))
+            # C(q, s) qd_r = C(q, qd_r) s with the PLANT's C: linear in its inertial parameters, so bounded by
+            # the payload's ends and each link's share times its mass bound.
+            c_base = pin.computeCoriolisMatrix(base, datas[id(base)], q[i], qd_r[i]).copy()
+            c_pay = pin.computeCoriolisMatrix(unit, datas[id(unit)], q[i], qd_r[i]) - c_base
+            c_links = sum(dm[j] * np.abs(pin.computeCoriolisMatrix(mj, datas[id(mj)], q[i], qd_r[i]))
+                          for j, mj in enumerate(link_models))
+            out["coriolis"][i] = (np.maximum(np.abs(c_base + lo * c_pay), np.abs(c_base + hi * c_pay)) + c_links) @ cs
+            # The smallest H_ii the plant can have here: links (1 - d) lighter, lightest payload, rotor a0 - da.
+            hd = np.diag(pin.crba(nom_m, dnom, q[i]))
+            dh = np.diag(pin.crba(unit, datas[id(unit)], q[i])) - np.diag(pin.crba(base, datas[id(base)], q[i]))
+            out["h_min"][i] = (hd - a0 - m0 * dh) * (1.0 - dm) + lo * dh + np.maximum(a0 - da, 0.0)
+        th_tanh = fc0 * np.tanh(thd / vs)
+        out["tau_ff"] += fv0 * thd + th_tanh
+        # Friction residual f0 - f(qd) + F_v s (module docstring of vsc_robot.laws.robust_torque).
+        visc = fv0 * np.abs(lam * e1p + iz) + dfv * np.abs(qd_r)
+        known = np.abs(qd_r) > cs  # qd = qd_r + s has the sign of qd_r
+        coul = np.where(known, np.abs(th_tanh - fc0 * np.sign(qd_r)) + dfc, np.abs(th_tanh) + fc0 + dfc)
+        out["friction"] = visc + coul
+        out["armature"] = da * np.abs(qdd_r)
+        # The plant's torque at the interval's ends (affine in the payload: its extremes are there).
+        out["need"] = np.maximum(np.abs(out["tau_ff"] + (lo - m0) * out["payload"]),
+                                 np.abs(out["tau_ff"] + (hi - m0) * out["payload"]))
+        return out
+
+    rng = np.random.default_rng([s.seed, 22])
+    pts = list(_robust_samples(rng, path, n, n_samples, cz, cs, zlim))
+    terms = evaluate(*pts)
+
+    # Refinement: from the worst sample of each joint's torque, payload and Coriolis terms, a bounded local
+    # maximization (L-BFGS-B over t and the box); its optima join the samples (sampling alone stops short).
+    if refine_iters > 0:
+        from scipy.optimize import minimize
+
+        lo_b = np.concatenate([[0.0], -cz, -cs, -np.full(n, zlim)])
+        hi_b = np.concatenate([[path.t_span], cz, cs, np.full(n, zlim)])
+
+        def unpack(x):
+            return (np.array([x[0]]), x[None, 1:1 + n], x[None, 1 + n:1 + 2 * n], x[None, 1 + 2 * n:])
+
+        extra = []
+        for key in ("need", "payload", "coriolis"):
+            for j in range(n):
+                i0 = int(np.argmax(np.abs(terms[key][:, j])))
+                x0 = np.concatenate([[pts[0][i0]], pts[1][i0], pts[2][i0], pts[3][i0]])
+                res = minimize(lambda x: -abs(evaluate(*unpack(x))[key][0, j]), x0, method="L-BFGS-B",
+                               bounds=list(zip(lo_b, hi_b)), options={"maxiter": refine_iters})
+                extra.append(np.clip(res.x, lo_b, hi_b))
+        ex = np.array(extra)
+        more = evaluate(ex[:, 0], ex[:, 1:1 + n], ex[:, 1 + n:1 + 2 * n], ex[:, 1 + 2 * n:])
+        terms = {k: np.concatenate([terms[k], more[k]]) for k in terms}
+    tau_ff, pay = terms["tau_ff"], terms["payload"]
+    h_min = terms["h_min"].min(axis=0)
 
     # The feed-forward's rate along the path (e = 0), by central differences on a fine grid.
     tg = np.linspace(0.0, path.t_span, 2001)
@@ -1039,37 +1076,45 @@ def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
     h_min_plant = h_min
 
     def bound_for(m_nom: float):
+        """(mismatch parts, max |nominal torque|, max |plant torque|) with the nominal payload m_nom."""
         p_term = np.maximum(np.abs((m_nom - lo) * pay), np.abs((m_nom - hi) * pay)).max(axis=0)
         tau_nom_m = tau_ff + (m_nom - m0) * pay
-        parts = {"payload": p_term, "link_mass": ylink.max(axis=0), "armature": arm.max(axis=0),
-                 "friction": (visc + coul).max(axis=0), "coriolis": cor.max(axis=0), "delay": delay_term}
-        return parts, np.abs(tau_nom_m).max(axis=0)
+        parts = {"payload": p_term, "link_mass": terms["link_mass"].max(axis=0),
+                 "armature": terms["armature"].max(axis=0), "friction": terms["friction"].max(axis=0),
+                 "coriolis": terms["coriolis"].max(axis=0), "delay": delay_term}
+        rest = sum(v for k, v in parts.items() if k != "payload")
+        return parts, np.abs(tau_nom_m).max(axis=0), terms["need"].max(axis=0) + rest
 
-    parts, tau_nom_max = bound_for(m0)
+    parts, tau_nom_max, torque_need = bound_for(m0)
     mismatch = sum(parts.values())
     gain = (1.0 + c.rt_margin) * mismatch
     loop_gain = w_v * np.maximum(h_min_plant, 1e-9)
     phi = gain / loop_gain
-    torque_worst = tau_nom_max + gain
+    # The law clamps its command to +-L; the sliding condition survives the clamp wherever the plant's own
+    # torque plus the margin eta = k - max |Delta| fits under L (docs/theory.md, "effort limits").
+    torque_worst = np.minimum(tau_nom_max + gain, limit)
+    torque_needed = torque_need + (gain - mismatch)
     err = phi * np.array([_l1_error_gain(float(l), ki) for l in lam])
 
     # The synthesis' nominal payload: least worst-case torque utilization over a grid of the interval.
     best, best_key = m0, None
     for m_try in np.linspace(lo, hi, 11):
-        p_try, nmax = bound_for(float(m_try))
-        util = ((nmax + (1.0 + c.rt_margin) * sum(p_try.values())) / limit).max()
-        key = (round(float(util), 6), float(sum(p_try.values()).sum()))
+        p_try, _, _ = bound_for(float(m_try))
+        mm = sum(p_try.values())
+        # The plant's torque does not depend on m0; the margin eta and the boundary layer phi = k / G do.
+        util = max(((torque_need + c.rt_margin * mm) / limit).max(), ((1.0 + c.rt_margin) * mm / loop_gain / cs).max())
+        key = (round(float(util), 6), float(mm.sum()))
         if best_key is None or key < best_key:
             best, best_key = float(m_try), key
 
-    conditions = {"effort_limit": torque_worst / limit, "region_s": phi / cs, "region_e1": err / cz}
+    conditions = {"effort_limit": torque_needed / limit, "region_s": phi / cs, "region_e1": err / cz}
     cz_list, cs_list = [float(x) for x in cz], [float(x) for x in cs]
     reasons = []
     for j in range(n):
-        if torque_worst[j] > limit[j]:
-            reasons.append(f"joint {j + 1}: worst-case torque {torque_worst[j]:.1f} N m exceeds its effort limit "
-                           f"{limit[j]:g} N m by {torque_worst[j] - limit[j]:.1f} N m (nominal {tau_nom_max[j]:.1f} "
-                           f"+ robust gain {gain[j]:.1f} N m)")
+        if torque_needed[j] > limit[j]:
+            reasons.append(f"joint {j + 1}: worst-case torque {torque_needed[j]:.1f} N m exceeds its effort limit "
+                           f"{limit[j]:g} N m by {torque_needed[j] - limit[j]:.1f} N m (the plant's {torque_need[j]:.1f} "
+                           f"+ margin {gain[j] - mismatch[j]:.1f} N m)")
         if phi[j] > cs[j]:
             reasons.append(f"joint {j + 1}: boundary layer phi = {phi[j]:.3g} rad/s exceeds the region's c_s = {cs[j]:g} "
                            f"rad/s (robust gain {gain[j]:.2f} N m over loop gain {loop_gain[j]:.3g} N m s/rad)")
@@ -1078,7 +1123,7 @@ def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
     worst = max(((j, name, float(r[j])) for name, r in conditions.items() for j in range(n)), key=lambda x: x[2])
     return RobustDesign(gain=gain, boundary_layer=phi, loop_gain=loop_gain, loop_bandwidth=w_v, loop_delay=tau_loop,
                         mismatch=mismatch, mismatch_parts=parts, torque_nominal_max=tau_nom_max,
-                        torque_worst=torque_worst, torque_limit=limit, error_bound=err, region=(cz_list, cs_list, zlim),
+                        torque_worst=torque_worst, torque_needed=torque_needed, torque_limit=limit, error_bound=err, region=(cz_list, cs_list, zlim),
                         payload_nominal=m0, payload_range=(float(lo), float(hi)), payload_best=best,
                         conditions=conditions, feasible=not reasons, binding=worst, reasons=tuple(reasons),
                         n_samples=n_samples, seconds=time.perf_counter() - t_start)

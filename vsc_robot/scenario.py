@@ -264,13 +264,12 @@ class ControllerSpec:
         rt_integral_limit: robust_torque: bound on |k_I z|, rad/s (>= 0).
         rt_friction_velocity: robust_torque: v_s of the smooth Coulomb term tanh(theta_d' / v_s), rad/s (> 0).
         rt_loop_bandwidth: robust_torque: the gain rule's velocity-loop bandwidth w_v, rad/s (>= 0; 0 = the
-            rule w_v = 0.5 / tau_loop from the loop's delays, see the design).
+            rule w_v = (pi / 4) / tau_loop from the loop's delays, see the design).
         rt_margin: robust_torque: relative margin of k over the mismatch bound (> 0).
         rt_cz: robust_torque: per-joint bound c_z,i of the projected e1 (and of the design's region), rad
             (> 0); empty = projection_cz for every joint.
         rt_cs: robust_torque: per-joint bound c_s,i of the projected s, rad/s (> 0); empty = projection_cs.
     """
-
 
     law: str = "oh1994"
     bandwidth: float = 20.0
