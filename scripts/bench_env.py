@@ -57,6 +57,17 @@ def main() -> None:
     print(f"simulate, protocol   : {lo:8.2f} us/period")
     print(f"bare mj_step x {n_sub:<5d}: {b:8.2f} us/period")
     print(f"env / bare = {e / b:.2f} x, env / loop = {e / lo:.2f} x")
+    # Construction: the environment builds the rig only (no law design); `vsc-robot run` builds everything.
+    real = scenario.load("ur5_realistic")
+    TrackingEnv(real)  # warm: MJCF composition, Pinocchio model, kernels
+    t0 = time.perf_counter()
+    TrackingEnv(real)
+    env_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    build.build(real)
+    full_s = time.perf_counter() - t0
+    print(f"TrackingEnv('ur5_realistic') constructs in {env_s:.2f} s warm (target <= 3 s); the full build "
+          f"with the law's design {full_s:.2f} s ({full_s / env_s:.1f} x)")
 
 
 if __name__ == "__main__":

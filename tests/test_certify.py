@@ -17,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from vsc_robot import build, cli, design, paths, scenario, testbed
+from vsc_robot import build, cli, design, paths, scenario, testbed, tuning
 from vsc_robot.certify import falsify, robust_certificate
 from vsc_robot.errors import ScenarioError
 from vsc_robot.metrics import compute
@@ -226,7 +226,7 @@ def test_the_friction_compensation_is_needed_on_the_ur5():
 def test_the_rotor_inertia_in_the_nominal_model_is_needed_to_track():
     """The law with nominal.armature = 0 but the certified gains: the error grows past 10 mrad."""
     s = scenario.load("ur5_realistic")
-    d = build.robust_design(s, nominal_model(s), paths.from_spec(s.path))
+    d = tuning.robust_design(s, nominal_model(s), paths.from_spec(s.path))
     err, _, _ = _run("ur5_realistic", 5.0, **{"nominal.armature": 0.0, "controller.rt_gain": d.gain.tolist(),
                                              "controller.rt_boundary_layer": d.boundary_layer.tolist()})
     assert err.max() > 0.010, err

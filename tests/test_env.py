@@ -261,3 +261,15 @@ def test_the_docstring_example_runs_and_tracks(capsys):
     out = capsys.readouterr().out
     final_error = float(re.search(r"final \|e\| = (\S+) rad", out).group(1))
     assert "over 500 steps" in out and final_error < 0.02  # the PD pulls the 0.2 rad initial error in
+
+
+def test_the_environment_builds_the_rig_only_not_a_laws_design(monkeypatch):
+    # The agent is the controller: constructing the environment must not synthesise the scenario's law
+    # (24.7 s against 2.4 s on ur5_realistic when it did). Any design call now fails the construction.
+    def no_design(*args, **kwargs):
+        raise AssertionError("TrackingEnv synthesised a law's design")
+
+    monkeypatch.setattr(build, "law_params", no_design)
+    env = TrackingEnv(_scenario())
+    ts = env.reset()
+    assert ts.first() and env.n_joints == 2

@@ -95,47 +95,21 @@ def computed_design(s: Scenario, nominal: NominalModel, path):
     return _DESIGNS[key]
 
 
-_ROBUST_DESIGNS: dict[tuple, object] = {}
-
-
-def robust_design(s: Scenario, nominal: NominalModel, path):
-    """:func:`vsc_robot.design.robust_torque_design`, memoized on what it reads (it is pure)."""
-    from vsc_robot import design as design_mod
-
-    c = s.controller
-    key = (design_inputs(s), s.plant.torque_limit, s.control_dt, s.sensor.delay, s.actuator.time_constant, s.estimator,
-           c.projection_cz, c.projection_cs, c.rt_cz, c.rt_cs, c.rt_integral_gain, c.rt_integral_limit, c.rt_friction_velocity,
-           c.rt_loop_bandwidth, c.rt_margin)
-    if key not in _ROBUST_DESIGNS:
-        if len(_ROBUST_DESIGNS) >= _DESIGNS_MAX:
-            _ROBUST_DESIGNS.pop(next(iter(_ROBUST_DESIGNS)))
-        _ROBUST_DESIGNS[key] = design_mod.robust_torque_design(s, nominal, path)
-    return _ROBUST_DESIGNS[key]
-
-
-def rt_region(s: Scenario, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(c_z, c_s) per joint of the robust_torque law: ``rt_cz`` / ``rt_cs``, else projection_cz / projection_cs."""
-    c = s.controller
-    cz = np.asarray(c.rt_cz, float) if c.rt_cz else np.full(n, c.projection_cz)
-    cs = np.asarray(c.rt_cs, float) if c.rt_cs else np.full(n, c.projection_cs)
-    return cz, cs
-
-
 def robust_torque_params(s: Scenario, nominal: NominalModel, path) -> RobustTorqueParams:
     """The robust_torque law's parameters: ``rt_gain`` / ``rt_boundary_layer`` where given, else the design."""
     c, n = s.controller, nominal.n_joints
     if c.rt_gain and c.rt_boundary_layer:
         gain, phi = np.asarray(c.rt_gain, float), np.asarray(c.rt_boundary_layer, float)
     else:
-        d = robust_design(s, nominal, path)
+        d = tuning.robust_design(s, nominal, path)
         gain = np.asarray(c.rt_gain, float) if c.rt_gain else d.gain
         phi = np.asarray(c.rt_boundary_layer, float) if c.rt_boundary_layer else gain / d.loop_gain
     nm = s.nominal
     return RobustTorqueParams(
         surface_slope=tuple(float(x) for x in c.surface_slope), gain=tuple(float(x) for x in gain),
         boundary_layer=tuple(float(x) for x in phi), integral_gain=c.rt_integral_gain,
-        integral_limit=c.rt_integral_limit, projection_cz=tuple(rt_region(s, n)[0]),
-        projection_cs=tuple(rt_region(s, n)[1]),
+        integral_limit=c.rt_integral_limit, projection_cz=tuple(tuning.rt_region(s, n)[0]),
+        projection_cs=tuple(tuning.rt_region(s, n)[1]),
         coulomb0=per_joint(nm.coulomb_friction, n), viscous0=per_joint(nm.viscous_friction, n),
         friction_velocity=c.rt_friction_velocity)
 

@@ -960,8 +960,6 @@ def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
     Returns:
         The design (``feasible`` False with ``reasons`` when a condition fails; never raises for that).
     """
-    import pinocchio as pin
-
     t_start = time.perf_counter()
     n = nominal.n_joints
     c, nm = s.controller, s.nominal
@@ -982,20 +980,9 @@ def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
     w_v = float(c.rt_loop_bandwidth) or (math.pi / 4.0) / tau_loop  # 45 deg phase margin: w tau = pi / 4
 
     # The models the bound is linear in: links only (payload 0, no rotor inertia), a unit payload.
-    base = nominal_model(s, payload=0.0).model
-    base.armature = np.zeros(n)
-    unit = nominal_model(s, payload=1.0).model
-    unit.armature = np.zeros(n)
-    link_models = []
-    for j in range(1, n + 1):
-        mj = pin.Model(base)
-        for k in range(1, n + 1):
-            if k != j:
-                mj.inertias[k] = pin.Inertia.Zero()
-        link_models.append(mj)
-    nom_m = nominal.model
-    datas = {id(m): m.createData() for m in [base, unit, nom_m, *link_models]}
-    dnom = datas[id(nom_m)]
+    base = nominal_model(s, payload=0.0).without_armature()
+    unit = nominal_model(s, payload=1.0).without_armature()
+    link_models = [base.only_link(j) for j in range(n)]
 
     def evaluate(t, e1p, sv, iz):
         """Every term of the bound at the region points (t, e1p, s, k_I z), shapes (count,) and (count, n)."""
@@ -1008,20 +995,19 @@ def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
         out = {k: np.zeros((count, n)) for k in ("tau_ff", "payload", "link_mass", "coriolis", "h_min")}
         for i in range(count):
             args = (q[i], qd_r[i], qdd_r[i])
-            out["tau_ff"][i] = pin.rnea(nom_m, dnom, *args)
-            out["payload"][i] = pin.rnea(unit, datas[id(unit)], *args) - pin.rnea(base, datas[id(base)], *args)
+            out["tau_ff"][i] = nominal.inverse_dynamics(*args)
+            out["payload"][i] = unit.inverse_dynamics(*args) - base.inverse_dynamics(*args)
             for j, mj in enumerate(link_models):
-                out["link_mass"][i] += dm[j] * np.abs(pin.rnea(mj, datas[id(mj)], *args))
+                out["link_mass"][i] += dm[j] * np.abs(mj.inverse_dynamics(*args))
             # C(q, s) qd_r = C(q, qd_r) s with the PLANT's C: linear in its inertial parameters, so bounded by
             # the payload's ends and each link's share times its mass bound.
-            c_base = pin.computeCoriolisMatrix(base, datas[id(base)], q[i], qd_r[i]).copy()
-            c_pay = pin.computeCoriolisMatrix(unit, datas[id(unit)], q[i], qd_r[i]) - c_base
-            c_links = sum(dm[j] * np.abs(pin.computeCoriolisMatrix(mj, datas[id(mj)], q[i], qd_r[i]))
-                          for j, mj in enumerate(link_models))
+            c_base = base.coriolis_matrix(q[i], qd_r[i])
+            c_pay = unit.coriolis_matrix(q[i], qd_r[i]) - c_base
+            c_links = sum(dm[j] * np.abs(mj.coriolis_matrix(q[i], qd_r[i])) for j, mj in enumerate(link_models))
             out["coriolis"][i] = (np.maximum(np.abs(c_base + lo * c_pay), np.abs(c_base + hi * c_pay)) + c_links) @ cs
             # The smallest H_ii the plant can have here: links (1 - d) lighter, lightest payload, rotor a0 - da.
-            hd = np.diag(pin.crba(nom_m, dnom, q[i]))
-            dh = np.diag(pin.crba(unit, datas[id(unit)], q[i])) - np.diag(pin.crba(base, datas[id(base)], q[i]))
+            hd = nominal.mass_diagonal(q[i])
+            dh = unit.mass_diagonal(q[i]) - base.mass_diagonal(q[i])
             out["h_min"][i] = (hd - a0 - m0 * dh) * (1.0 - dm) + lo * dh + np.maximum(a0 - da, 0.0)
         th_tanh = fc0 * np.tanh(thd / vs)
         out["tau_ff"] += fv0 * thd + th_tanh
@@ -1068,7 +1054,7 @@ def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
     # The feed-forward's rate along the path (e = 0), by central differences on a fine grid.
     tg = np.linspace(0.0, path.t_span, 2001)
     g_th, g_thd, g_thdd = path(tg)
-    dff = np.array([pin.rnea(nom_m, dnom, g_th[i], g_thd[i], g_thdd[i]) for i in range(len(tg))])
+    dff = np.array([nominal.inverse_dynamics(g_th[i], g_thd[i], g_thdd[i]) for i in range(len(tg))])
     dff += fv0 * g_thd + fc0 * np.tanh(g_thd / vs)
     rate = np.abs(np.gradient(dff, tg, axis=0)).max(axis=0)
     delay_term = tau_loop * rate

@@ -128,12 +128,14 @@ class TrackingEnv(dm_env.Environment):
         if n_steps < 2:
             raise ScenarioError(f"sim.duration = {s.sim.duration:g} s: an environment needs at least one control "
                                 f"period (>= the control period {h:g} s)")
-        setup = build_mod.build(s)  # the plant, sensor, path table and initial state of `vsc-robot run`
+        # The plant, sensor, path table and initial state of `vsc-robot run`, and no controller: the agent is
+        # the controller, so no law's design is synthesised here (build_rig, not build).
+        rig = build_mod.build_rig(s)
         self._scenario = s
-        self._plant = setup.plant
-        self._sensor: sensor_mod.Sensor = setup.sensor
-        self._ref = setup.controller.ref  # (n_steps, 3, n): theta_d, theta_d', theta_d'' at t_k
-        self._q0, self._qd0 = setup.q0.copy(), setup.qd0.copy()
+        self._plant = rig.plant
+        self._sensor: sensor_mod.Sensor = rig.sensor
+        self._ref = rig.ref  # (n_steps, 3, n): theta_d, theta_d', theta_d'' at t_k
+        self._q0, self._qd0 = rig.q0.copy(), rig.qd0.copy()
         n = self._plant.n_joints
         self._n = n
         self._h = float(h)

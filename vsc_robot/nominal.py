@@ -36,6 +36,45 @@ class NominalModel:
         self.n_joints = self.model.nv
         self._zero = np.zeros(self.n_joints)
 
+    @classmethod
+    def from_pinocchio(cls, model: "pin.Model", gravity: float | None = None) -> "NominalModel":
+        """A NominalModel around a copy of a Pinocchio model (gravity kept unless given)."""
+        self = cls.__new__(cls)
+        self.model = pin.Model(model)
+        if gravity is not None:
+            self.model.gravity.linear = np.array([0.0, 0.0, -float(gravity)])
+        self.data = self.model.createData()
+        self.n_joints = self.model.nv
+        self._zero = np.zeros(self.n_joints)
+        return self
+
+    def without_armature(self) -> "NominalModel":
+        """The same arm without rotor inertia (a copy)."""
+        out = NominalModel.from_pinocchio(self.model)
+        out.model.armature = np.zeros(self.n_joints)
+        return out
+
+    def only_link(self, j: int) -> "NominalModel":
+        """A copy in which every body but the one joint ``j`` (0-based) moves is massless, without rotor
+        inertia: joint j's share of the torque, the dynamics being linear in the inertial parameters."""
+        out = self.without_armature()
+        for k in range(1, out.model.njoints):
+            if k != j + 1:
+                out.model.inertias[k] = pin.Inertia.Zero()
+        return out
+
+    def inverse_dynamics(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """RNEA: H(q) qdd + C(q, qd) qd + g(q), shape (n,), N m (rotor inertia included)."""
+        return pin.rnea(self.model, self.data, q, qd, qdd).copy()
+
+    def coriolis_matrix(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """C(q, qd), shape (n, n), N m s/rad (Pinocchio's: H' - 2C skew; linear in qd)."""
+        return pin.computeCoriolisMatrix(self.model, self.data, q, qd).copy()
+
+    def mass_diagonal(self, q: np.ndarray) -> np.ndarray:
+        """diag H(q), shape (n,), kg m^2."""
+        return np.diag(pin.crba(self.model, self.data, q)).copy()
+
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         """H0(q), shape (n, n), kg m^2 (symmetric)."""
         m = pin.crba(self.model, self.data, q).copy()

@@ -27,6 +27,8 @@ tau_0), along the path; :func:`vsc_robot.laws.super_twisting.payload_perturbatio
     super_twisting    A_i = m_i (c_s + m_i c_z) + k1_i sqrt(c_s) + 2 max |z*_i|
     pd_gravity,
     computed_torque   A_i = omega_n^2 c_z + 2 zeta omega_n (c_s + m_i c_z) + 2 max |z*_i|
+    robust_torque     A_i = Lambda_i (c_s,i + Lambda_i c_z,i) + k_I c_z,i + phi_i w_v + 2 max |z*_i|
+                      (its own region; k_i / H_ii,min = phi_i w_v, the design's robust acceleration)
 """
 
 from __future__ import annotations
@@ -49,6 +51,33 @@ def payload_perturbation(s, nominal, path) -> tuple[np.ndarray, np.ndarray]:
         ends = [nominal_model(s, payload=m) for m in (s.nominal.payload_min, s.nominal.payload_max)]
         _PERTURBATIONS[key] = super_twisting.payload_perturbation(nominal, ends, path, path.t_span)
     return _PERTURBATIONS[key]
+
+
+_ROBUST_DESIGNS: dict[tuple, object] = {}
+
+
+def robust_design(s, nominal, path):
+    """:func:`vsc_robot.design.robust_torque_design`, memoized on what it reads (it is pure)."""
+    from vsc_robot import design as design_mod
+    from vsc_robot.scenario_nominal import design_inputs
+
+    c = s.controller
+    key = (design_inputs(s), s.plant.torque_limit, s.control_dt, s.sensor.delay, s.actuator.time_constant, s.estimator,
+           c.projection_cz, c.projection_cs, c.rt_cz, c.rt_cs, c.rt_integral_gain, c.rt_integral_limit, c.rt_friction_velocity,
+           c.rt_loop_bandwidth, c.rt_margin)
+    if key not in _ROBUST_DESIGNS:
+        if len(_ROBUST_DESIGNS) >= 16:
+            _ROBUST_DESIGNS.pop(next(iter(_ROBUST_DESIGNS)))
+        _ROBUST_DESIGNS[key] = design_mod.robust_torque_design(s, nominal, path)
+    return _ROBUST_DESIGNS[key]
+
+
+def rt_region(s, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(c_z, c_s) per joint of the robust_torque law: ``rt_cz`` / ``rt_cs``, else projection_cz / projection_cs."""
+    c = s.controller
+    cz = np.asarray(c.rt_cz, float) if c.rt_cz else np.full(n, c.projection_cz)
+    cs = np.asarray(c.rt_cs, float) if c.rt_cs else np.full(n, c.projection_cs)
+    return cz, cs
 
 
 def super_twisting_params(s, nominal, path) -> super_twisting.SuperTwistingParams:
@@ -84,6 +113,10 @@ def error_accel_bound(s, nominal, path, design=None) -> np.ndarray:
         if design is None:
             raise ValueError("error_accel_bound: the oh1994 law's bound needs its design (build.scenario_design)")
         authority = m * (cs + m * cz) + np.asarray(design.sat_b_max, float)
+    elif c.law == "robust_torque":
+        d = robust_design(s, nominal, path)
+        cz, cs = rt_region(s, len(m))
+        authority = m * (cs + m * cz) + c.rt_integral_gain * cz + d.boundary_layer * d.loop_bandwidth
     elif c.law == "super_twisting":
         authority = m * (cs + m * cz) + np.asarray(super_twisting_params(s, nominal, path).k1, float) * math.sqrt(cs)
     else:
