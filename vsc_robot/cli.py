@@ -544,7 +544,10 @@ def _ignore_interrupts() -> None:
 
 
 def _one_line(text: str) -> str:
-    return " ".join(str(text).split())
+    # One line, and nothing a terminal would act on: a control character (an escape sequence in a field name
+    # or a file name someone handed you) is shown escaped.
+    text = " ".join(str(text).split())
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 def main(argv: list[str] | None = None) -> int:
