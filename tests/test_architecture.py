@@ -4,6 +4,8 @@ import ast
 import inspect
 from pathlib import Path
 
+import pytest
+
 from vsc_robot import estimators, laws
 from vsc_robot.controller import Composition
 
@@ -143,3 +145,46 @@ def test_the_readme_module_table_names_every_module():
     expected = {f.name for f in PKG.glob("*.py") if f.name != "__init__.py"}
     expected |= {f"{d.name}/" for d in PKG.iterdir() if d.is_dir() and (d / "__init__.py").exists()}
     assert not expected - named, sorted(expected - named)
+
+
+# ------------------------------------------------------------------ part contracts, checked at registration
+
+
+def _fake_part(**overrides):
+    import types
+
+    import numba
+
+    from vsc_robot.layout import rows
+
+    def update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+        pass
+
+    mod = types.SimpleNamespace(__name__="fake_estimator", ROWS=rows("FakeRows", "a", "b", "c"), SIGNALS=("a", "b"),
+                                prepare=lambda p, n, h: None, reset=lambda *a: None, update=numba.njit(update))
+    for k, v in overrides.items():
+        setattr(mod, k, v)
+    return mod
+
+
+def test_every_shipped_part_keeps_the_loops_contracts():
+    from vsc_robot import estimators, laws, parts
+
+    parts.check_registry("estimator", estimators.MODULES)
+    parts.check_registry("law", laws.MODULES)
+    parts.check_registry("estimator", {"fake": _fake_part()})  # the fake is a valid part as built
+
+
+@pytest.mark.parametrize("broken, message", [
+    ({"SIGNALS": ("a", "c")}, r"SIGNALS \('a', 'c'\) must be consecutive rows of ROWS"),
+    ({"SIGNALS": ("b", "a")}, r".*must be consecutive rows of ROWS, in that order"),
+    ({"SIGNALS": ("zz",)}, r"SIGNALS \['zz'\] are not rows of ROWS"),
+    ({"ROWS": None}, r"no ROWS row declaration"),
+    ({"reset": None}, r"no reset\(\) function"),
+    ({"update": lambda k, st, mat, q_meas, e1_hat, e2_hat: None}, r"update\(.*\) must take"),
+])
+def test_a_part_that_breaks_a_contract_is_named_at_registration(broken, message):
+    from vsc_robot import parts
+
+    with pytest.raises(parts.PartContractError, match=r"estimator 'fake' \(fake_estimator\): " + message):
+        parts.check_registry("estimator", {"fake": _fake_part(**broken)})

@@ -206,18 +206,6 @@ def _compiled(kernel, *args):
     return jit.compile_kernel(kernel, tuple(numba.typeof(a) for a in args))  # timed; a notice if it takes long
 
 
-def _signal_blocks(c: Composition) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Views (made once) of what a composition logs: the estimate, the law's and the estimator's signals."""
-    def block(part):
-        names = part.signals
-        if not names:
-            return np.zeros((0, c.n_joints))
-        lo = part.module.ROWS._fields.index(names[0])
-        return part.st[lo:lo + len(names)]
-
-    return c.bus[BUS.e1_hat:BUS.e2_hat + 1], block(c.law), block(c.estimator)
-
-
 def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, duration: float, control_dt: float,
              sensor: sensor_mod.Sensor | None = None, ref: np.ndarray | None = None, slew_limit=None,
              max_abs_velocity: float = 1e3, info: dict | None = None) -> Trajectory:

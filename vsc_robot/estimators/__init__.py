@@ -31,7 +31,7 @@ import numba
 import numpy as np
 
 from vsc_robot.estimators import ehgo, eso, finite_difference, high_gain, kalman, levant, true_velocity
-from vsc_robot.parts import Part
+from vsc_robot.parts import Part, check_registry
 
 KINDS = ("high_gain", "finite_difference", "levant", "eso", "kalman", "true_velocity", "ehgo")
 HIGH_GAIN, FINITE_DIFFERENCE, LEVANT, ESO, KALMAN, TRUE_VELOCITY, EHGO = range(len(KINDS))
@@ -85,3 +85,7 @@ def update(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_
         true_velocity.update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, e1_hat, e2_hat)
     elif kind == EHGO:
         ehgo.update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
+
+
+# The contracts the loop relies on, checked once at import (vsc_robot.parts.check_registry).
+check_registry("estimator", MODULES)

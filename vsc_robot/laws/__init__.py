@@ -29,7 +29,7 @@ import numba
 import numpy as np
 
 from vsc_robot.laws import computed_torque, oh1994, pd_gravity, robust_torque, super_twisting
-from vsc_robot.parts import Part
+from vsc_robot.parts import Part, check_registry
 
 KINDS = ("oh1994", "super_twisting", "pd_gravity", "computed_torque", "robust_torque")
 OH1994, SUPER_TWISTING, PD_GRAVITY, COMPUTED_TORQUE, ROBUST_TORQUE = range(len(KINDS))
@@ -86,3 +86,7 @@ def command(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat
     elif kind == ROBUST_TORQUE:
         robust_torque.command(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau,
                               d_model)
+
+
+# The contracts the loop relies on, checked once at import (vsc_robot.parts.check_registry).
+check_registry("law", MODULES)
