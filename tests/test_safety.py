@@ -1049,6 +1049,9 @@ def test_three_ctrl_c_during_a_sweep_print_one_line(tmp_path):
     ["compare-ch2", "--set", "sim.duration=50000"],
     ["run", "--duration", "50000"],
     ["sweep", "--grid", "sim.duration=50000,1", "--parallel", "1"],
+    ["ch2", "--duration", "50000"],
+    ["ch3", "--duration", "50000"],
+    ["ch2", "--duration", "1e308"],
 ])
 def test_every_command_checks_memory_before_it_allocates(tmp_path, capsys, argv):
     t0 = time.monotonic()
@@ -1175,7 +1178,7 @@ def test_a_benchmark_with_failed_rows_exits_1(tmp_path, monkeypatch, capsys):
         (d / "benchmark.md").write_text("table\n")
         return {"name": "b", "directory": str(d), "runs": 2, "executed": 2, "reused": 0, "failed": 1,
                 "wall_time_s": 1.0, "run_steps": 10, "us_per_run_step": 1.0, "bare_mj_step_us": 1.0,
-                "ratio_to_bare": 1.0}
+                "ratio_to_bare": 1.0, "phases_s": {}, "seeds": 1, "recording": "none"}
 
     monkeypatch.setattr(benchmark, "benchmark", one_failed)
     assert main(["benchmark", "--out", str(tmp_path)]) == 1

@@ -255,8 +255,11 @@ def chapter_overrides(args: argparse.Namespace) -> dict:
 
 
 def cmd_ch2(args: argparse.Namespace) -> int:
-    from vsc_robot.chapters.ch2 import METRIC_UNITS, run_ch2
+    from vsc_robot import preflight
+    from vsc_robot.chapters.ch2 import DEFAULT_CH2_SCENARIO, METRIC_UNITS, load_ch2, run_ch2
 
+    s = load_ch2(args.scenario or DEFAULT_CH2_SCENARIO, chapter_overrides(args))
+    preflight.check_memory(s.sim.duration, s.control_dt, 1)  # before the logs are allocated
     _prepare_out(args.out)
     res = run_ch2(args.scenario, args.out, overrides=chapter_overrides(args), record=not args.no_recording)
     keys = ("peak_abs_x1", "peak_abs_x2", "peak_abs_x2_hat", "peak_abs_u", "final_abs_x")
@@ -268,8 +271,11 @@ def cmd_ch2(args: argparse.Namespace) -> int:
 
 
 def cmd_ch3(args: argparse.Namespace) -> int:
-    from vsc_robot.chapters.ch3 import METRIC_UNITS, run_ch3
+    from vsc_robot import preflight
+    from vsc_robot.chapters.ch3 import DEFAULT_CH3_SCENARIO, METRIC_UNITS, load_ch3, run_ch3
 
+    s = load_ch3(args.scenario or DEFAULT_CH3_SCENARIO, chapter_overrides(args))
+    preflight.check_memory(s.sim.duration, s.controller.control_dt, 2)  # before the logs are allocated
     _prepare_out(args.out)
     res = run_ch3(args.scenario, args.out, overrides=chapter_overrides(args), record=not args.no_recording)
     m = res.metrics

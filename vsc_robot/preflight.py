@@ -20,6 +20,8 @@ from vsc_robot.outputs import _existing_ancestor
 #: controller's signals: 11 for the thesis' law), the path's table at the control instants (3) and the
 #: sensor's arrays, rounded up so that a few more signals do not make the estimate optimistic.
 LOG_ROWS_PER_JOINT = 20
+#: Most control steps a run may have before any count is made (far beyond what any memory holds).
+MAX_STEPS = 1e13
 #: Peak memory of a run over its log alone: the log, the trajectory's contiguous copies, the metrics'
 #: temporaries.
 PEAK_OVER_LOG = 2.5
@@ -71,6 +73,10 @@ def check_memory(duration: float, control_dt: float, n_joints: int, *, runs: int
     """
     from vsc_robot.simulate import n_control_steps
 
+    ratio = duration / control_dt if control_dt > 0 else float("inf")
+    if not ratio < MAX_STEPS:  # (not <: nan too) an integer step count would overflow, let alone the memory
+        raise ScenarioError(f"sim.duration: {duration:g} s at a control period of {control_dt:g} s is more than "
+                            f"{MAX_STEPS:.0e} control steps; shorten sim.duration")
     n_steps = n_control_steps(duration, control_dt)
     need = PEAK_OVER_LOG * log_bytes(n_steps, n_joints) * runs
     avail = available_memory()
