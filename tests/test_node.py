@@ -27,7 +27,7 @@ from vsc_robot import scenario, testbed
 from vsc_robot.cli import main
 from vsc_robot.node import delay
 from vsc_robot.node import protocol as P
-from vsc_robot.node.client import NodeError, write_node_run
+from vsc_robot.node.client import write_node_run
 from vsc_robot.run import simulate_scenario
 from vsc_robot.trajectory import Trajectory
 

@@ -294,6 +294,7 @@ def cmd_node(args) -> int:
     from vsc_robot import scenario
     from vsc_robot.cliargs import overrides_from_args
 
+    channel_mod.parse_address(args.bind, "--bind")  # before the (slow) build
     if args.sessions is not None and args.sessions < 1:
         raise ScenarioError(f"--sessions: must be >= 1 (got {args.sessions})")
     if args.idle_exit is not None and not args.idle_exit > 0:
