@@ -66,16 +66,16 @@ def step_pre(k, q_meas, qd_true, ref, bus, est_kind, est_st, est_mat, law_kind, 
     """Estimator update and the law's evaluation point (left in bus rows q_eval, v_eval)."""
     theta_d = ref[k, 0]
     theta_d_dot = ref[k, 1]
-    estimators.update(est_kind, k, est_st, est_mat, q_meas, qd_true, theta_d, theta_d_dot, bus[BUS.d_model],
+    estimators.update_of(est_kind, k, est_st, est_mat, q_meas, qd_true, theta_d, theta_d_dot, bus[BUS.d_model],
                       bus[BUS.e1_hat], bus[BUS.e2_hat])
-    laws.evaluation_point(law_kind, law_st, law_mat, theta_d, theta_d_dot, bus[BUS.e1_hat], bus[BUS.e2_hat],
+    laws.evaluation_point_of(law_kind, law_st, law_mat, theta_d, theta_d_dot, bus[BUS.e1_hat], bus[BUS.e2_hat],
                           bus[BUS.q_eval], bus[BUS.v_eval])
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def step_post(k, ref, bus, law_kind, law_st, law_mat, h0, nle, g0):
     """The law's torque (bus row tau) and model input (bus row d_model) from the nominal terms."""
-    laws.command(law_kind, k, law_st, law_mat, ref[k, 0], ref[k, 1], ref[k, 2], bus[BUS.e1_hat], bus[BUS.e2_hat],
+    laws.command_of(law_kind, k, law_st, law_mat, ref[k, 0], ref[k, 1], ref[k, 2], bus[BUS.e1_hat], bus[BUS.e2_hat],
                  h0, nle, g0, bus[BUS.tau], bus[BUS.d_model])
 
 

@@ -200,10 +200,14 @@ def _compiled(kernel, *args):
     calls its kernels with the same arrays every step, so it resolves them once and calls the
     compiled function directly.
     """
-    compile_for = getattr(kernel, "compile", None)
-    if compile_for is None or numba.config.DISABLE_JIT:
+    if getattr(kernel, "compile", None) is None or numba.config.DISABLE_JIT:
         return kernel
-    return jit.compile_kernel(kernel, tuple(numba.typeof(a) for a in args))  # timed; a notice if it takes long
+    # The part kinds as literals: the compiled dispatch then holds only this run's estimator and law
+    # (estimators.update_of, laws.command_of), a fraction of the compile of every kind at once.
+    names = kernel.py_func.__code__.co_varnames[:len(args)]
+    sig = tuple(numba.types.literal(int(a)) if nm in ("est_kind", "law_kind") else numba.typeof(a)
+                for nm, a in zip(names, args))
+    return jit.compile_kernel(kernel, sig)  # timed; a notice if it takes long
 
 
 def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, duration: float, control_dt: float,

@@ -89,3 +89,33 @@ def update(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_
 
 # The contracts the loop relies on, checked once at import (vsc_robot.parts.check_registry).
 check_registry("estimator", MODULES)
+
+
+# Compile only the part a run uses: the dispatch specialised on a literal kind code (vsc_robot.simulate
+# compiles the loop's kernels with the kinds as literals). Every kind's arithmetic is the same as in the
+# elif chain above, so the results are too (bit for bit); a non-literal kind falls back to that chain.
+from numba.core import types as _nbtypes  # noqa: E402
+from numba.extending import overload as _overload  # noqa: E402
+
+
+def update_of(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+    """:func:`update` that compiles only the estimator of a literal ``kind`` code (in Python: :func:`update`)."""
+    update(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
+
+
+@_overload(update_of, prefer_literal=True)
+def _update_of(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+    if isinstance(kind, _nbtypes.IntegerLiteral):
+        mod = MODULES[KINDS[kind.literal_value]]
+        fn = mod.update
+        if getattr(mod, "READS_TRUE_STATE", False):
+            def impl(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+                fn(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, e1_hat, e2_hat)
+        else:
+            def impl(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+                fn(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
+        return impl
+
+    def generic(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+        update(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
+    return generic

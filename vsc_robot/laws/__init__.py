@@ -90,3 +90,48 @@ def command(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat
 
 # The contracts the loop relies on, checked once at import (vsc_robot.parts.check_registry).
 check_registry("law", MODULES)
+
+
+# Compile only the part a run uses: the dispatch specialised on a literal kind code (vsc_robot.simulate
+# compiles the loop's kernels with the kinds as literals). Every kind's arithmetic is the same as in the
+# elif chain above, so the results are too (bit for bit); a non-literal kind falls back to that chain.
+from numba.core import types as _nbtypes  # noqa: E402
+from numba.extending import overload as _overload  # noqa: E402
+
+
+def evaluation_point_of(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval):
+    """:func:`evaluation_point` compiling only the law of a literal ``kind`` code (in Python: the same)."""
+    evaluation_point(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
+
+
+def command_of(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model):
+    """:func:`command` compiling only the law of a literal ``kind`` code (in Python: the same)."""
+    command(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model)
+
+
+@_overload(evaluation_point_of, prefer_literal=True)
+def _evaluation_point_of(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval):
+    if isinstance(kind, _nbtypes.IntegerLiteral):
+        fn = MODULES[KINDS[kind.literal_value]].evaluation_point
+
+        def impl(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval):
+            fn(st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
+        return impl
+
+    def generic(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval):
+        evaluation_point(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
+    return generic
+
+
+@_overload(command_of, prefer_literal=True)
+def _command_of(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model):
+    if isinstance(kind, _nbtypes.IntegerLiteral):
+        fn = MODULES[KINDS[kind.literal_value]].command
+
+        def impl(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model):
+            fn(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model)
+        return impl
+
+    def generic(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model):
+        command(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model)
+    return generic
