@@ -4,7 +4,7 @@ A scenario holds everything a run depends on, the seed included, so that the
 same scenario gives the same result. Unknown keys, wrong types and values out
 of range raise :class:`~vsc_robot.errors.ScenarioError` naming the dotted field.
 
-Overrides (``--set controller.eps=0.0025``) are applied to the raw mapping
+Overrides (``--set estimator.eps=0.0025``) are applied to the raw mapping
 before validation, so a file and its overrides pass through one validator.
 """
 
@@ -813,7 +813,7 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     out = {}
     for item in items:
         if "=" not in item:
-            raise ScenarioError(f"--set {item}: expected FIELD=VALUE, e.g. controller.eps=0.0025")
+            raise ScenarioError(f"--set {item}: expected FIELD=VALUE, e.g. estimator.eps=0.0025")
         key, value = item.split("=", 1)
         out[key.strip()] = parse_value(value.strip())
     return out

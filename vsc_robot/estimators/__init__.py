@@ -17,9 +17,8 @@ kind                   what                                                     
 ``ehgo``               Khalil's extended high-gain observer (Freidovich & Khalil 2008)  no
 =====================  ==========================================================  ===========
 
-Numba caches each kernel per file and does not notice when a function it calls changes in
-another file: after editing a part module, delete ``vsc_robot/**/__pycache__/*.nb[ic]`` (a fresh
-checkout, as in CI, has no cache).
+Numba's cache directory is keyed on a digest of every source file of the package (see :mod:`vsc_robot`),
+so an edit to a part module compiles afresh; nothing needs deleting by hand.
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ kind                 law
                      nominal friction on the desired velocity, projected estimates
 ===================  ====================================================================
 
-See :mod:`vsc_robot.estimators` for the numba caching caveat when editing a part.
+Numba's cache is keyed on a digest of every source file (see :mod:`vsc_robot`): an edited law compiles afresh.
 """
 
 from __future__ import annotations
