@@ -210,8 +210,8 @@ def test_the_certified_composition_tracks_at_the_lightest_middle_and_rated_paylo
 
 @pytest.mark.slow
 def test_the_friction_compensation_is_needed_on_the_ur5():
-    """The same design with the law's nominal friction removed (coulomb0 = viscous0 = 0): the wrists'
-    error grows past the 10 mrad of the issue (breaking check: with it, every joint is within 2 mrad)."""
+    """The same design with the law's nominal friction removed (coulomb0 = viscous0 = 0): wrist 3's error
+    grows past the 10 mrad of the issue (24 mrad measured; with the compensation every joint is within 2 mrad)."""
     s = scenario.load("ur5_realistic", {"plant.payload": 5.0})
     setup = build.build(s)
     law = setup.controller.law
@@ -223,13 +223,16 @@ def test_the_friction_compensation_is_needed_on_the_ur5():
 
 
 @pytest.mark.slow
-def test_the_rotor_inertia_in_the_nominal_model_is_needed_to_track():
-    """The law with nominal.armature = 0 but the certified gains: the error grows past 10 mrad."""
+def test_without_the_rotor_inertia_in_the_nominal_model_the_wrist_tracks_worse():
+    """The certified gains with nominal.armature = 0 (H0 short of the wrist's rotor inertia, ~100x its link's):
+    wrist 3's ultimate error grows 2.6x (1.7 -> 4.4 mrad, measured); the design-level test above is the one
+    that refuses the certificate."""
     s = scenario.load("ur5_realistic")
     d = tuning.robust_design(s, nominal_model(s), paths.from_spec(s.path))
-    err, _, _ = _run("ur5_realistic", 5.0, **{"nominal.armature": 0.0, "controller.rt_gain": d.gain.tolist(),
-                                             "controller.rt_boundary_layer": d.boundary_layer.tolist()})
-    assert err.max() > 0.010, err
+    with_rotor, _, _ = _run("ur5_realistic", 5.0)
+    without, _, _ = _run("ur5_realistic", 5.0, **{"nominal.armature": 0.0, "controller.rt_gain": d.gain.tolist(),
+                                                 "controller.rt_boundary_layer": d.boundary_layer.tolist()})
+    assert without[5] > 2.0 * with_rotor[5], (without, with_rotor)
 
 
 @pytest.mark.slow

@@ -210,7 +210,7 @@ def cmd_certify(args: argparse.Namespace) -> int:
     from vsc_robot.outputs import check_target
 
     s = scenario.load(args.scenario or scenario.DEFAULT_SCENARIO, overrides_from_args(args))
-    interval = parse_interval(args.payload) if args.payload else None
+    interval = parse_interval(args.payload_interval) if args.payload_interval else None
     _prepare_out(args.out)
     check_target(args.out, f"certify_{s.name}")  # refused before any work, not after it
     cert = certify(s, interval, falsification=not args.no_search, thesis=not args.no_thesis)
@@ -484,7 +484,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("certify", help="certify a payload interval for the robust law (and the thesis' condition), "
                        "then try to break the certificate by a closed-loop search")
     add_scenario_args(p)
-    p.add_argument("--payload", help="payload interval LO:HI, kg (default: the scenario's nominal.payload_min:max)")
+    p.add_argument("--payload", dest="payload_interval", metavar="LO:HI",
+                   help="payload interval LO:HI, kg (default: the scenario's nominal.payload_min:max)")
     p.add_argument("--out", default=Path("runs"), type=Path, help="output root (default: runs/): certify_<name>/")
     p.add_argument("--no-search", action="store_true", help="skip the falsification search")
     p.add_argument("--no-thesis", action="store_true", help="skip the thesis' condition (Assumption 4.1)")
