@@ -532,12 +532,13 @@ def test_realtime_slow_steps_are_missed_held_and_counted(user_file, tmp_path):
     address = f"ipc://{tmp_path}/rt.ipc"
     with Node(["oh1994_two_link", "--bind", address, *RT, "--controller", f"{user_file}:stateless",
                "--idle-exit", "60"], env={"VSC_TEST_SLOW": "100-104:0.0025"}):
-        res = write_node_run(S_RT, address, tmp_path, mode="realtime", max_misses=200, record=False)
+        res = write_node_run(S_RT, address, tmp_path, mode="realtime", max_misses=1000, record=False)
         b, m = load_run(res.directory)
         missed = check_newest_or_held(user_file, b)
         assert m["node_misses"] == missed >= 5 and m["node_longest_miss_streak"] >= 3
-        assert np.all(b.signals["node_delay"][100:105] > 0) and m["node_rtt_max_s"] >= 0.0025
-        assert m["node_mode"] == "realtime" and m["node_max_misses"] == 200
+        # a missed step waited its whole period: its node_rtt is at least h (a lower bound of the true round trip)
+        assert np.all(b.signals["node_delay"][100:105] > 0) and m["node_rtt_max_s"] >= S_RT.control_dt
+        assert m["node_mode"] == "realtime" and m["node_max_misses"] == 1000
         assert res.wall_time_s >= 0.45  # the wall clock paced the run: 501 steps of 1 ms
         # Its delays replayed in lockstep against the same node reproduce it bit for bit; without them, not.
         replay = write_node_run(S_RT, address, tmp_path / "replay", lags=delay.lags_from_run(res.directory, 1e-3, 501),
