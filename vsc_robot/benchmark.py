@@ -122,7 +122,7 @@ STEADY_RULE = ("runs start on the path (e1(0) = the seed's jitter, e2(0) = 0) wi
 UNTUNABLE = ("true_velocity",)
 #: The white-noise gain's test signal: sigma (rad) and length (samples) of the open-loop noise run.
 NOISE_GAIN_STD = 1e-4
-NOISE_GAIN_STEPS = 6000
+NOISE_GAIN_STEPS = 20000
 #: Per-joint metrics the tables report (max over joints), with their short names and units.
 CELL_METRICS = (("tracking_error_max", "e", "rad"), ("peak_torque", "tau", "N m"),
                 ("torque_hf_rms", "hf", "N m"), ("torque_total_variation_per_s", "TV", "N m/s"))
@@ -590,7 +590,14 @@ def fmt_ci(mean: float, hw: float, scale: float = 1.0) -> str:
     if mean is None or not math.isfinite(mean):
         return "–"
     m, h = mean * scale, hw * scale
-    return f"{m:.2g} ± {h:.1g}" if h > 0 else f"{m:.2g} ± 0"
+    return f"{_sig(m)} ± {h:.1g}" if h > 0 else f"{_sig(m)} ± 0"
+
+
+def _sig(x: float, digits: int = 2) -> str:
+    """x to ``digits`` significant digits without an exponent (120, 9.1, 0.00043)."""
+    if x == 0 or not math.isfinite(x):
+        return f"{x:g}"
+    return f"{x:.{max(0, digits - 1 - math.floor(math.log10(abs(x))))}f}"
 
 
 def parse_ci(text: str) -> tuple[float, float]:
@@ -636,12 +643,14 @@ def noise_gain(s: Scenario) -> float:
 
 
 def noise_gains(runs: list, spec: BenchmarkSpec) -> dict:
-    """(estimator, law, bandwidth or "frozen") -> white-noise gain, 1/s, on the first condition's scenarios."""
+    """(estimator, law, bandwidth or "frozen") -> white-noise gain, 1/s, on the first condition's scenarios (the
+    tuned laws' pairs: the Pareto fronts')."""
     first = spec.conditions[0][0]
     out = {}
     for p in runs:
         pt = p.point
-        if pt["condition"] != first or pt["estimator"] == USER or pt["table"] == "transient":
+        if (pt["condition"] != first or pt["estimator"] == USER or pt["table"] == "transient"
+                or pt["law"] not in spec.tuned_laws):
             continue
         key = (pt["estimator"], pt["law"], "frozen" if pt["table"] == "steady" and pt["protocol"] == "frozen"
                else pt["bandwidth"])
@@ -968,6 +977,11 @@ def heatmap(path: Path, spec: BenchmarkSpec, rows: list[dict], name: str) -> Non
     plt.close(fig)
 
 
+MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
+#: The Pareto panels' top, mrad: a candidate beyond it (a diverged run) is drawn on the edge, marked "off scale".
+PARETO_TOP = 1000.0
+
+
 def pareto(path: Path, spec: BenchmarkSpec, rows: list[dict], gains: dict, name: str) -> None:
     """Per estimator family, across the search grid: the noise gain (x) against the mean steady error (y) on the
     tuning seeds, one panel per condition of the first two (and per tuned law); the frozen rule's point marked."""
@@ -998,21 +1012,24 @@ def pareto(path: Path, spec: BenchmarkSpec, rows: list[dict], gains: dict, name:
                         pts.append((g, float(np.mean(v)) * 1e3, w))
                 if pts:
                     xs, ys, ws = zip(*pts)
-                    ax.plot(xs, ys, "-o", color=cmap(k % 10), ms=4, lw=1.2, label=e)
+                    shown = [min(y, PARETO_TOP) for y in ys]  # a diverged candidate is drawn at the top edge
+                    ax.plot(xs, shown, ls="--" if k % 2 else "-", marker=MARKERS[k % len(MARKERS)],
+                            color=cmap(k % 10), ms=5 if k % 2 else 4, lw=1.2, label=e, mfc="none" if k % 2 else None)
                     for x, y, w in (pts[0], pts[-1]):
-                        ax.annotate(f"{w:.0f}", (x, y), fontsize=6, color=cmap(k % 10), xytext=(3, 3),
-                                    textcoords="offset points")
+                        ax.annotate(f"{w:.0f}" + (" (off scale)" if y > PARETO_TOP else ""), (x, min(y, PARETO_TOP)),
+                                    fontsize=6, color=cmap(k % 10), xytext=(3, 3), textcoords="offset points")
                 g = gains.get((e, law, "frozen"))
                 st = stats.get(("frozen", "steady", e, law, c, ""))
                 if g and st and st[2] and not st[3]:
                     ax.plot([g], [st[0] * 1e3], marker="*", ms=11, color=cmap(k % 10), mec="k", mew=0.6, ls="none")
             ax.set_xscale("log")
             ax.set_yscale("log")
+            ax.set_ylim(top=PARETO_TOP * 1.6)
             ax.grid(True, which="both", alpha=0.3)
             ax.set_xlabel("white-noise velocity gain RMS(e2_hat)/sigma (1/s)")
             ax.set_ylabel("steady max |e1| (mrad), mean over tuning seeds")
             ax.set_title(f"{c}, law {law}", fontsize=10)
-            if i == 0 and j == 0:
+            if i == 0 and j == 0 and ax.get_legend_handles_labels()[0]:
                 ax.legend(fontsize=7, loc="best")
     fig.suptitle(f"{name}: Pareto fronts across each family's bandwidth w (labels: w in rad/s at the ends; "
                  f"star: the frozen rule)", fontsize=10)
