@@ -283,10 +283,8 @@ class SocketClient:
             frame = _pop_frame(self.buf)
             if frame is not None:
                 return frame
-            left = end - time.monotonic()
-            if left < 0:
-                return None
-            self.sock.settimeout(max(left, 1e-6))
+            # Past the deadline the socket is still read once without waiting: a record that is there counts.
+            self.sock.settimeout(max(end - time.monotonic(), 0.0))
             try:
                 chunk = self.sock.recv(65536)
             except (socket.timeout, BlockingIOError):

@@ -304,7 +304,9 @@ class NodeController:
         on_time = False
         newest = None
         while True:
-            record = self._recv(deadline - now(), k, t)
+            # At (or past) the deadline the channel is still read once without waiting: a command that has
+            # arrived by the time the simulator looks is on time (a simulator that looks late is counted apart).
+            record = self._recv(max(deadline - now(), 0.0), k, t)
             if record is None:
                 break
             arrived = time.perf_counter_ns()
