@@ -687,7 +687,7 @@ def test_a_negative_window_reaches_the_validator(tmp_path, capsys):
     assert main(["run", "--window", "-1,0.3", "--out", str(tmp_path / "o")]) == 2
     one_line_error(capsys, "sim.window")
     assert main(["run", "--eps", "-1e-3", "--out", str(tmp_path / "o")]) == 2
-    one_line_error(capsys, "eps: must be > 0")  # the field is estimator.eps (formerly controller.eps)
+    one_line_error(capsys, "estimator.eps: must be in")  # (formerly controller.eps)
 
 
 # =========================================================================== relatives found along the way
@@ -1112,6 +1112,9 @@ import sys
 import numpy as np
 
 class Base:
+    def __init__(self, scenario):  # NAME(scenario) makes the controller
+        pass
+
     def __call__(self, t, q_meas):
         return np.zeros(len(q_meas))
 
