@@ -95,7 +95,7 @@ def thesis_certificate(s: Scenario, interval: tuple[float, float]) -> dict:
     from vsc_robot.design import DesignOptions, feasible_payload_range, is_m_matrix, n_for_range, scenario_region
     from vsc_robot.scenario_nominal import nominal_model
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     lo, hi = interval
     m0 = s.nominal.payload if lo <= s.nominal.payload <= hi else 0.5 * (lo + hi)
     sc = dataclasses.replace(s, nominal=dataclasses.replace(s.nominal, payload=m0, payload_min=lo, payload_max=hi))
@@ -123,6 +123,7 @@ def thesis_certificate(s: Scenario, interval: tuple[float, float]) -> dict:
         out["reasons"] = [f"I - N is not an M-matrix over [{lo:g}, {hi:g}] kg around {m0:g} kg; it holds for "
                           f"[{a:g}, {b:g}] kg"]
     out["seconds"] = time.perf_counter() - t0
+    out["cpu_seconds"] = time.process_time() - cpu0
     return out
 
 
@@ -332,7 +333,8 @@ def format_certificate(cert: dict) -> str:
     sec = cert["seconds"]
     parts = [f"design {sec['design']:.1f} s"]
     if sec.get("thesis_condition") is not None:
-        parts.append(f"thesis condition {sec['thesis_condition']:.1f} s")
+        cpu = cert["laws"][-1].get("cpu_seconds")
+        parts.append(f"thesis condition {sec['thesis_condition']:.1f} s" + (f" ({cpu:.1f} s CPU)" if cpu else ""))
     if sec.get("falsification") is not None:
         parts.append(f"falsification {sec['falsification']:.1f} s ({f['runs']} runs of {f['duration_s']:g} s)")
     lines.append(f"time: {', '.join(parts)}; total {sec['total']:.1f} s wall (the thesis' condition on a second "
