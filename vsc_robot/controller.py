@@ -35,7 +35,7 @@ from typing import Protocol, runtime_checkable
 import numba
 import numpy as np
 
-from vsc_robot import estimators, laws
+from vsc_robot import estimators, jit, laws
 from vsc_robot.estimators import EstimatorPart
 from vsc_robot.laws import LawPart
 from vsc_robot.laws.oh1994 import Ch4Design  # noqa: F401  (re-exported: the thesis' design numbers)
@@ -66,16 +66,16 @@ def step_pre(k, q_meas, qd_true, ref, bus, est_kind, est_st, est_mat, law_kind, 
     """Estimator update and the law's evaluation point (left in bus rows q_eval, v_eval)."""
     theta_d = ref[k, 0]
     theta_d_dot = ref[k, 1]
-    estimators.update_of(est_kind, k, est_st, est_mat, q_meas, qd_true, theta_d, theta_d_dot, bus[BUS.d_model],
+    estimators.update(est_kind, k, est_st, est_mat, q_meas, qd_true, theta_d, theta_d_dot, bus[BUS.d_model],
                       bus[BUS.e1_hat], bus[BUS.e2_hat])
-    laws.evaluation_point_of(law_kind, law_st, law_mat, theta_d, theta_d_dot, bus[BUS.e1_hat], bus[BUS.e2_hat],
+    laws.evaluation_point(law_kind, law_st, law_mat, theta_d, theta_d_dot, bus[BUS.e1_hat], bus[BUS.e2_hat],
                           bus[BUS.q_eval], bus[BUS.v_eval])
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def step_post(k, ref, bus, law_kind, law_st, law_mat, h0, nle, g0):
     """The law's torque (bus row tau) and model input (bus row d_model) from the nominal terms."""
-    laws.command_of(law_kind, k, law_st, law_mat, ref[k, 0], ref[k, 1], ref[k, 2], bus[BUS.e1_hat], bus[BUS.e2_hat],
+    laws.command(law_kind, k, law_st, law_mat, ref[k, 0], ref[k, 1], ref[k, 2], bus[BUS.e1_hat], bus[BUS.e2_hat],
                  h0, nle, g0, bus[BUS.tau], bus[BUS.d_model])
 
 
@@ -108,6 +108,7 @@ class Composition:
         self.bus = np.zeros((len(BUS), n))
         self.all_terms, self.h0, self.nle, self.g0 = nominal.all_terms_views()
         self._zeros = np.zeros(n)
+        self._entries = None  # step()'s compiled kernels, made on its first call
         self.reset()
 
     @property
@@ -165,9 +166,19 @@ class Composition:
             if est.reads_true_state:
                 raise ValueError("Composition.step: the true_velocity estimator needs the plant's velocity")
             qd_true = self._zeros
-        step_pre(k, q_meas, qd_true, self.ref, bus, est.code, est.st, est.mat, law.code, law.st, law.mat)
+        # The compiled entries are typed for C-contiguous float64 vectors: give them exactly that.
+        q_meas = np.ascontiguousarray(q_meas, dtype=np.float64)
+        qd_true = np.ascontiguousarray(qd_true, dtype=np.float64)
+        k = int(k)
+        if self._entries is None:  # compiled once, the kinds as literals (only this composition's parts)
+            self._entries = (jit.compile_for(step_pre, k, q_meas, qd_true, self.ref, bus, est.code, est.st, est.mat,
+                                             law.code, law.st, law.mat),
+                             jit.compile_for(step_post, k, self.ref, bus, law.code, law.st, law.mat, self.h0,
+                                             self.nle, self.g0))
+        pre, post = self._entries
+        pre(k, q_meas, qd_true, self.ref, bus, est.code, est.st, est.mat, law.code, law.st, law.mat)
         self.all_terms(bus[BUS.q_eval], bus[BUS.v_eval])
-        step_post(k, self.ref, bus, law.code, law.st, law.mat, self.h0, self.nle, self.g0)
+        post(k, self.ref, bus, law.code, law.st, law.mat, self.h0, self.nle, self.g0)
         return bus[BUS.tau]
 
     def __call__(self, t: float, q_meas: np.ndarray) -> np.ndarray:

@@ -82,3 +82,24 @@ def compile_kernel(dispatcher, signature: tuple):
         CLOCK.compiled += 1
         name = getattr(dispatcher, "__name__", "kernel")
         CLOCK.by_kernel[name] = CLOCK.by_kernel.get(name, 0.0) + dt
+
+
+#: Arguments the loop's kernels take as compile-time literals: the part kinds' codes, so that the dispatch
+#: (``estimators.update``, ``laws.command``: numba overloads) holds only the run's own estimator and law.
+LITERAL_ARGS = ("est_kind", "law_kind")
+
+
+def compile_for(kernel, *args):
+    """The compiled entry point of ``kernel`` for these arguments (the kernel itself when numba is disabled).
+
+    The argument types are resolved once (numba's dispatcher would resolve them on every call, ~0.02 us per
+    argument); the arguments named in :data:`LITERAL_ARGS` are typed as their literal values.
+    """
+    import numba
+
+    if getattr(kernel, "compile", None) is None or numba.config.DISABLE_JIT:
+        return kernel
+    names = kernel.py_func.__code__.co_varnames[:len(args)]
+    signature = tuple(numba.types.literal(int(a)) if name in LITERAL_ARGS else numba.typeof(a)
+                      for name, a in zip(names, args))
+    return compile_kernel(kernel, signature)

@@ -410,9 +410,7 @@ class Scenario:
 
 
 #: The part kinds a scenario may choose (each module's registry holds the same names).
-PATH_KINDS = ("cosine", "quintic", "spline")
-ESTIMATOR_KINDS = ("high_gain", "finite_difference", "levant", "eso", "kalman", "true_velocity", "ehgo")
-LAW_KINDS = ("oh1994", "super_twisting", "pd_gravity", "computed_torque", "robust_torque")
+from vsc_robot.registry import ESTIMATOR_KINDS, LAW_KINDS, PATH_KINDS  # noqa: E402  (the one list of each)
 
 #: Fields that moved: old dotted name -> new one (a file or --set that uses the old name is told where it went).
 MOVED = {"controller.eps": "estimator.eps", "controller.alpha1": "estimator.alpha1",

@@ -194,20 +194,9 @@ def _command_and_record(k, ws, lay, law_mat, law_kind, h0, nle, g0, qpos, qvel, 
 
 
 def _compiled(kernel, *args):
-    """The compiled entry point of ``kernel`` for these arguments' types (the kernel itself without JIT).
-
-    Numba's dispatcher resolves the argument types on every call (~0.02 us per argument); the loop
-    calls its kernels with the same arrays every step, so it resolves them once and calls the
-    compiled function directly.
-    """
-    if getattr(kernel, "compile", None) is None or numba.config.DISABLE_JIT:
-        return kernel
-    # The part kinds as literals: the compiled dispatch then holds only this run's estimator and law
-    # (estimators.update_of, laws.command_of), a fraction of the compile of every kind at once.
-    names = kernel.py_func.__code__.co_varnames[:len(args)]
-    sig = tuple(numba.types.literal(int(a)) if nm in ("est_kind", "law_kind") else numba.typeof(a)
-                for nm, a in zip(names, args))
-    return jit.compile_kernel(kernel, sig)  # timed; a notice if it takes long
+    """The compiled entry point of ``kernel`` for these arguments, the part kinds as literals
+    (:func:`vsc_robot.jit.compile_for`)."""
+    return jit.compile_for(kernel, *args)
 
 
 def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, duration: float, control_dt: float,

@@ -26,16 +26,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-import numba
 import numpy as np
 
-from vsc_robot.estimators import ehgo, eso, finite_difference, high_gain, kalman, levant, true_velocity
 from vsc_robot.parts import Part, check_registry
+from vsc_robot.registry import ESTIMATOR_KINDS, load_modules
 
-KINDS = ("high_gain", "finite_difference", "levant", "eso", "kalman", "true_velocity", "ehgo")
-HIGH_GAIN, FINITE_DIFFERENCE, LEVANT, ESO, KALMAN, TRUE_VELOCITY, EHGO = range(len(KINDS))
-MODULES = {"high_gain": high_gain, "finite_difference": finite_difference, "levant": levant, "eso": eso,
-           "kalman": kalman, "true_velocity": true_velocity, "ehgo": ehgo}
+#: The kinds, in code order (vsc_robot.registry is the one list).
+KINDS = ESTIMATOR_KINDS
+#: kind -> its module in this folder.
+MODULES = load_modules(__name__, KINDS)
 
 
 @dataclass
@@ -63,58 +62,44 @@ def make(kind: str, params, n: int, h: float) -> EstimatorPart:
     return EstimatorPart(kind, params, st, mat, bool(getattr(mod, "READS_TRUE_STATE", False)))
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
-def update(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
-    """The estimator of code ``kind``: one sample (see each module's ``update``).
-
-    ``qd_true`` (the plant's velocity) is handed on only to ``true_velocity``; the loop passes zeros
-    to every other estimator.
-    """
-    if kind == HIGH_GAIN:
-        high_gain.update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
-    elif kind == FINITE_DIFFERENCE:
-        finite_difference.update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
-    elif kind == LEVANT:
-        levant.update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
-    elif kind == ESO:
-        eso.update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
-    elif kind == KALMAN:
-        kalman.update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
-    elif kind == TRUE_VELOCITY:
-        true_velocity.update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, e1_hat, e2_hat)
-    elif kind == EHGO:
-        ehgo.update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
-
-
 # The contracts the loop relies on, checked once at import (vsc_robot.parts.check_registry).
 check_registry("estimator", MODULES)
 
 
-# Compile only the part a run uses: the dispatch specialised on a literal kind code (vsc_robot.simulate
-# compiles the loop's kernels with the kinds as literals). Every kind's arithmetic is the same as in the
-# elif chain above, so the results are too (bit for bit); a non-literal kind falls back to that chain.
+# The compiled dispatch, derived from MODULES: a numba overload specialised on the kind code as a literal
+# (vsc_robot.jit compiles the loop's kernels with the kinds as literals), so a run compiles only its own
+# estimator. In Python (numba disabled, or a call from Python code) it looks the module up.
 from numba.core import types as _nbtypes  # noqa: E402
+from numba.core.errors import TypingError as _TypingError  # noqa: E402
 from numba.extending import overload as _overload  # noqa: E402
 
 
-def update_of(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
-    """:func:`update` that compiles only the estimator of a literal ``kind`` code (in Python: :func:`update`)."""
-    update(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
+def update(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+    """The estimator of code ``kind``: one sample (see each module's ``update``).
+
+    ``qd_true`` (the plant's velocity) is handed on only to the estimator that reads the true state
+    (``true_velocity``); the loop passes zeros to every other one. Compiled code must call it with ``kind``
+    a literal (:func:`vsc_robot.jit.compile_for`).
+    """
+    mod = MODULES[KINDS[kind]]
+    if getattr(mod, "READS_TRUE_STATE", False):
+        mod.update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, e1_hat, e2_hat)
+    else:
+        mod.update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
 
 
-@_overload(update_of, prefer_literal=True)
-def _update_of(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
-    if isinstance(kind, _nbtypes.IntegerLiteral):
-        mod = MODULES[KINDS[kind.literal_value]]
-        fn = mod.update
-        if getattr(mod, "READS_TRUE_STATE", False):
-            def impl(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
-                fn(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, e1_hat, e2_hat)
-        else:
-            def impl(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
-                fn(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
-        return impl
 
-    def generic(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
-        update(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
-    return generic
+@_overload(update, prefer_literal=True)
+def _update(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+    if not isinstance(kind, _nbtypes.IntegerLiteral):
+        raise _TypingError("estimators.update: the kind code must be a compile-time literal (compile the kernel "
+                           "with vsc_robot.jit.compile_for)")
+    mod = MODULES[KINDS[kind.literal_value]]
+    fn = mod.update
+    if getattr(mod, "READS_TRUE_STATE", False):
+        def impl(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+            fn(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, e1_hat, e2_hat)
+    else:
+        def impl(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+            fn(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
+    return impl

@@ -25,16 +25,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
-import numba
 import numpy as np
 
-from vsc_robot.laws import computed_torque, oh1994, pd_gravity, robust_torque, super_twisting
 from vsc_robot.parts import Part, check_registry
+from vsc_robot.registry import LAW_KINDS, load_modules
 
-KINDS = ("oh1994", "super_twisting", "pd_gravity", "computed_torque", "robust_torque")
-OH1994, SUPER_TWISTING, PD_GRAVITY, COMPUTED_TORQUE, ROBUST_TORQUE = range(len(KINDS))
-MODULES = {"oh1994": oh1994, "super_twisting": super_twisting, "pd_gravity": pd_gravity,
-           "computed_torque": computed_torque, "robust_torque": robust_torque}
+#: The kinds, in code order (vsc_robot.registry is the one list).
+KINDS = LAW_KINDS
+#: kind -> its module in this folder.
+MODULES = load_modules(__name__, KINDS)
 
 
 @dataclass
@@ -55,83 +54,50 @@ def make(kind: str, params, nominal, path, n: int, h: float, tau_max: np.ndarray
     return LawPart(kind, params, st, mat)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
-def evaluation_point(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval):
-    """The law of code ``kind``: where to evaluate the nominal model (writes q_eval, v_eval)."""
-    if kind == OH1994:
-        oh1994.evaluation_point(st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
-    elif kind == SUPER_TWISTING:
-        super_twisting.evaluation_point(st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
-    elif kind == PD_GRAVITY:
-        pd_gravity.evaluation_point(st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
-    elif kind == COMPUTED_TORQUE:
-        computed_torque.evaluation_point(st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
-    elif kind == ROBUST_TORQUE:
-        robust_torque.evaluation_point(st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def command(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model):
-    """The law of code ``kind``: the torque and the estimators' model input."""
-    if kind == OH1994:
-        oh1994.command(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model)
-    elif kind == SUPER_TWISTING:
-        super_twisting.command(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau,
-                               d_model)
-    elif kind == PD_GRAVITY:
-        pd_gravity.command(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model)
-    elif kind == COMPUTED_TORQUE:
-        computed_torque.command(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau,
-                                d_model)
-    elif kind == ROBUST_TORQUE:
-        robust_torque.command(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau,
-                              d_model)
-
-
 # The contracts the loop relies on, checked once at import (vsc_robot.parts.check_registry).
 check_registry("law", MODULES)
 
 
-# Compile only the part a run uses: the dispatch specialised on a literal kind code (vsc_robot.simulate
-# compiles the loop's kernels with the kinds as literals). Every kind's arithmetic is the same as in the
-# elif chain above, so the results are too (bit for bit); a non-literal kind falls back to that chain.
+# The compiled dispatch, derived from MODULES: numba overloads specialised on the kind code as a literal
+# (vsc_robot.jit compiles the loop's kernels with the kinds as literals), so a run compiles only its own law.
+# In Python (numba disabled, or a call from Python code) they look the module up.
 from numba.core import types as _nbtypes  # noqa: E402
+from numba.core.errors import TypingError as _TypingError  # noqa: E402
 from numba.extending import overload as _overload  # noqa: E402
 
 
-def evaluation_point_of(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval):
-    """:func:`evaluation_point` compiling only the law of a literal ``kind`` code (in Python: the same)."""
-    evaluation_point(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
+def evaluation_point(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval):
+    """The law of code ``kind``: where to evaluate the nominal model (writes q_eval, v_eval)."""
+    MODULES[KINDS[kind]].evaluation_point(st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
 
 
-def command_of(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model):
-    """:func:`command` compiling only the law of a literal ``kind`` code (in Python: the same)."""
-    command(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model)
+def command(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model):
+    """The law of code ``kind``: the torque and the estimators' model input."""
+    MODULES[KINDS[kind]].command(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau,
+                                 d_model)
 
 
-@_overload(evaluation_point_of, prefer_literal=True)
-def _evaluation_point_of(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval):
-    if isinstance(kind, _nbtypes.IntegerLiteral):
-        fn = MODULES[KINDS[kind.literal_value]].evaluation_point
 
-        def impl(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval):
-            fn(st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
-        return impl
-
-    def generic(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval):
-        evaluation_point(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
-    return generic
+def _literal_module(kind, what: str):
+    if not isinstance(kind, _nbtypes.IntegerLiteral):
+        raise _TypingError(f"laws.{what}: the kind code must be a compile-time literal (compile the kernel with "
+                           "vsc_robot.jit.compile_for)")
+    return MODULES[KINDS[kind.literal_value]]
 
 
-@_overload(command_of, prefer_literal=True)
-def _command_of(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model):
-    if isinstance(kind, _nbtypes.IntegerLiteral):
-        fn = MODULES[KINDS[kind.literal_value]].command
+@_overload(evaluation_point, prefer_literal=True)
+def _evaluation_point(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval):
+    fn = _literal_module(kind, "evaluation_point").evaluation_point
 
-        def impl(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model):
-            fn(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model)
-        return impl
+    def impl(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval):
+        fn(st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval)
+    return impl
 
-    def generic(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model):
-        command(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model)
-    return generic
+
+@_overload(command, prefer_literal=True)
+def _command(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model):
+    fn = _literal_module(kind, "command").command
+
+    def impl(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model):
+        fn(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model)
+    return impl
