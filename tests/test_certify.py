@@ -145,12 +145,15 @@ def test_the_mismatch_bound_holds_for_plants_drawn_inside_the_bounds(designs, na
 
 
 def test_certify_refuses_an_interval_well_beyond_rated_naming_the_joint_and_the_headroom():
-    """Breaking check: with the effort-limit condition removed from the design, [0, 12] kg is 'certified'."""
-    cert = robust_certificate(scenario.load("ur5_realistic"), (0.0, 12.0))
+    """[0, 8] kg on the UR5: refused for joint 2's effort limit alone (178.7 N m needed, 28.7 N m missing).
+    Breaking check: with the effort-limit condition removed from the design, [0, 8] kg is certified."""
+    cert = robust_certificate(scenario.load("ur5_realistic"), (0.0, 8.0))
     assert not cert["certified"]
-    assert any(r.startswith("joint 2: worst-case torque") and "exceeds its effort limit 150 N m by" in r
-               for r in cert["reasons"]), cert["reasons"]
+    assert cert["reasons"] and all(r.startswith("joint 2: worst-case torque") and
+                                   "exceeds its effort limit 150 N m by" in r for r in cert["reasons"]), cert["reasons"]
     assert cert["binding"]["joint"] == 2 and cert["binding"]["condition"] == "effort_limit"
+    wider = robust_certificate(scenario.load("panda_realistic"), (0.0, 4.0))  # the Panda beyond its 3 kg
+    assert not wider["certified"] and any("joint 5: worst-case torque" in r for r in wider["reasons"])
 
 
 def test_the_rotor_inertia_in_the_nominal_model_is_what_lets_the_ur5_wrist_certify():
@@ -179,9 +182,9 @@ def test_certify_cli_writes_its_outputs_and_bad_input_writes_nothing(tmp_path, c
         err = capsys.readouterr().err
         assert code == 2 and err.startswith("vsc-robot: error: --payload:") and err.count("\n") == 1
     assert not (tmp_path / "x").exists() or not any((tmp_path / "x").iterdir())
-    code = cli.main(["certify", "ur5_realistic", "--payload", "0:12", "--no-search", "--no-thesis", "--out",
+    code = cli.main(["certify", "ur5_realistic", "--payload", "0:8", "--no-search", "--no-thesis", "--out",
                      str(tmp_path)])
-    assert code == 1 and "refused: joint 2" in capsys.readouterr().out
+    assert code == 1 and "refused: joint 2: worst-case torque" in capsys.readouterr().out
 
 
 # --------------------------------------------------------------------------------------- closed loop
