@@ -62,7 +62,9 @@ def robust_design(s, nominal, path):
     from vsc_robot.scenario_nominal import design_inputs
 
     c = s.controller
-    key = (design_inputs(s), s.plant.torque_limit, s.control_dt, s.sensor.delay, s.actuator.time_constant, s.estimator,
+    e = s.estimator  # the design reads only the estimator's lag (vsc_robot.design.loop_delay)
+    key = (design_inputs(s), s.plant.torque_limit, s.control_dt, s.sensor.delay, s.actuator.time_constant,
+           (e.kind, e.eps, e.alpha1, e.alpha2),
            c.projection_cz, c.projection_cs, c.rt_cz, c.rt_cs, c.rt_integral_gain, c.rt_integral_limit, c.rt_friction_velocity,
            c.rt_loop_bandwidth, c.rt_margin)
     if key not in _ROBUST_DESIGNS:
