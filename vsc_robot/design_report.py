@@ -98,6 +98,16 @@ def design_report(s, options: DesignOptions | None = None) -> dict:
 
     nominal = nominal_model(s)
     validate_dims(s, nominal.n_joints)
+    if s.controller.law == "robust_torque":  # its own design (vsc_robot.design.robust_torque_design)
+        from vsc_robot.certify import robust_certificate
+
+        rc = robust_certificate(s, (s.nominal.payload_min, s.nominal.payload_max))
+        c = s.controller
+        return {"scenario": s.name, "model": s.plant.model, "n_joints": nominal.n_joints, "seed": s.seed,
+                "law": "robust_torque", "robust_design": rc,
+                "used_by_run": {"gain": "scenario (controller.rt_gain)" if c.rt_gain else "computed",
+                                "boundary_layer": "scenario (controller.rt_boundary_layer)"
+                                if c.rt_boundary_layer else "computed"}}
     path = paths.from_spec(s.path)
     d = design_for_scenario(s, nominal, path, options)
     dd = design_to_dict(d)
@@ -111,6 +121,19 @@ def format_design_report(report: dict) -> str:
     """A readable text form of :func:`design_report`'s output, ending with the numbers ``run`` uses."""
     from vsc_robot import tables
 
+    if "robust_design" in report:  # the robust_torque law: certify's table without the search
+        from vsc_robot.certify import format_certificate
+
+        rc = report["robust_design"]
+        text = format_certificate({"scenario": report["scenario"], "payload_interval": rc["payload_interval"],
+                                   "composition": "robust_torque", "realizable": True, "laws": [rc],
+                                   "falsification": None,
+                                   "seconds": {"design": rc["design_seconds"], "total": rc["design_seconds"],
+                                               "cpu_this_process": 0.0}})
+        used = report["used_by_run"]
+        text = "robust_torque design for " + text[len("certify "):]
+        return (text.rsplit("\ntime:", 1)[0] + f"\nused by `vsc-robot run`: gain k {used['gain']}, boundary layer "
+                f"{used['boundary_layer']} (`vsc-robot certify` adds the thesis' condition and the search)")
     d = report["design"]
     n = report["n_joints"]
     fmt = tables.vector
