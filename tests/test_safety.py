@@ -950,7 +950,7 @@ def test_a_scenarios_path_file_is_read_only_if_regular_and_no_error_quotes_it(tm
     if kind == "text":
         Path(target).write_text(f"t,q1,q2\n{SECRET}\n0,1,2\n")
     elif kind == "numbers":
-        Path(target).write_text("t,q1,q2\n0,1,2\n0.5,1,2\n0.25,3.1415926,2\n")  # times not increasing
+        Path(target).write_text("t,q1,q2\n0,1,2\n0.5,1,2\n0.1234567,3.1415926,2\n")  # times not increasing
     elif kind == "fifo":
         os.mkfifo(target)
     f = scenario_file(tmp_path, f'name = "pf"\n[path]\nkind = "spline"\nfile = "{target}"\n[sim]\nduration = 0.05\n')
@@ -958,7 +958,10 @@ def test_a_scenarios_path_file_is_read_only_if_regular_and_no_error_quotes_it(tm
     assert main(["run", str(f), "--no-recording", "--out", str(tmp_path / "o")]) == 2
     err = one_line_error(capsys, "path.file")
     assert time.monotonic() - t0 < 10  # a FIFO or /dev/zero is refused by its type, never read
-    assert "SECRET" not in err and "root:" not in err and "3.1415926" not in err and "/bin/bash" not in err, err
+    assert "SECRET" not in err and "root:" not in err and "3.1415926" not in err and "0.1234567" not in err, err
+    if kind == "etc_passwd":  # not a line of it, nor a field of one
+        fields = {f for line in Path(target).read_text().splitlines() for f in line.split(":") if len(f) > 3}
+        assert not [f for f in fields if f in err.split("path.file: /etc/passwd:", 1)[-1]], err
     assert not (tmp_path / "o").exists()
 
 
@@ -1319,10 +1322,11 @@ def test_chattr_immutable_trajectory_rerun_tells_the_truth(tmp_path, capsys):
 
 @pytest.fixture
 def tiny_disk(tmp_path):
-    """A 192 KiB tmpfs: a real full disk (skipped where mounting is not permitted)."""
+    """A 1400 KiB tmpfs: a real full disk (skipped where mounting is not permitted). A 0.4 s run's trajectory
+    (1.0 MB) fits, its recording (0.8 MB) does not: Rerun's file writer fails."""
     mnt = tmp_path / "tiny"
     mnt.mkdir()
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=192k", "tmpfs", str(mnt)],
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1400k", "tmpfs", str(mnt)],
                       capture_output=True).returncode != 0:
         pytest.skip("cannot mount a tmpfs here")
     try:
@@ -1336,7 +1340,7 @@ def test_a_really_full_disk_is_one_line_without_rerun_log_lines(tiny_disk):
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2, proc.stderr
     err = proc.stderr.strip()
-    assert err.count("\n") == 0 and err.startswith("vsc-robot: error:") and ("No space" in err or "disk" in err), err
-    assert "re_log" not in err and "ERROR" not in err, err
+    assert err.count("\n") == 0 and err.startswith("vsc-robot: error:") and "is the disk full" in err, err
+    assert "re_log" not in err and "ERROR" not in err and ".tmp-" not in err, err  # Rerun's own 3 lines held back
     run_dir = tiny_disk / "o" / rname({"sim.duration": 0.4})
     assert not run_dir.exists() and hidden(tiny_disk / "o") == []

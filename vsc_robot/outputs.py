@@ -727,10 +727,8 @@ def atomic_file(path: str | Path) -> Iterator[Path]:
 def recording_errors(path: str | Path) -> Iterator[None]:
     """Turns a Rerun file-writer failure (a ``RuntimeError`` from its native writer thread, e.g. "File-writer
     thread shut down prematurely" when the disk is full) into a one-line :class:`OutputError`."""
-    path = Path(path)
-    m = _TEMP_RE.match(path.name)
-    if m is not None:  # a temporary's name: say the name it is written for
-        path = path.parent / m["name"]
+    # A temporary's name (the file's, or its run directory's): say the name it is written for.
+    path = Path(*[m["name"] if (m := _TEMP_RE.match(part)) else part for part in Path(path).parts])
     with _native_stderr_held() as held:
         try:
             yield
