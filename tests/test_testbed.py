@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import vsc_robot
-from vsc_robot import metrics, paths, scenario
+from vsc_robot import estimators, metrics, paths, registry, scenario
 from vsc_robot.build import build
 from vsc_robot.errors import ControllerError
 from vsc_robot.run import simulate_scenario, simulate_setup
@@ -72,11 +72,20 @@ def test_high_gain_oh1994_equals_the_stored_fused_controller_within_the_stated_t
 
 # ------------------------------------------------------------------ every estimator x law tracks; the upper bound
 
-ESTIMATORS = ("high_gain", "finite_difference", "levant", "eso", "kalman", "true_velocity")
-LAWS = ("oh1994", "super_twisting", "pd_gravity", "computed_torque")
+#: Every registered kind (vsc_robot.registry, the one list): a new kind joins the pair matrix by itself.
+ESTIMATORS = registry.ESTIMATOR_KINDS
+LAWS = registry.LAW_KINDS
+#: The realizable estimators: every one that does not read the plant's velocity (asked of the part, not of
+#: the list's order).
+REALIZABLE = tuple(k for k in ESTIMATORS if not getattr(estimators.MODULES[k], "READS_TRUE_STATE", False))
 #: The stated bounds on the late-window error max |theta - theta_d| at payload 1.2 kg (nominal 0.6), rad:
 #: the laws with feed-forward of theta_d'' within 0.01, PD + gravity (no feed-forward) within 0.02.
-BOUND = {"oh1994": 0.01, "super_twisting": 0.01, "computed_torque": 0.01, "pd_gravity": 0.02}
+#: robust_torque (Slotine & Li's boundary-layer law) guarantees |e_i| <= phi_i / lambda_i, here 0.05 and
+#: 0.12 rad from its design (boundary layer (0.10, 0.23), slope 2); measured 0.017-0.026 rad for every
+#: estimator (the thesis scenario states no friction or rotor inertia, so its integral action is off):
+#: the matrix states 0.03, below the guarantee and above the measured spread.
+BOUND = {"oh1994": 0.01, "super_twisting": 0.01, "computed_torque": 0.01, "pd_gravity": 0.02,
+         "robust_torque": 0.03}
 LATE = {"sim.duration": 4.0, "sim.window": [3.0, 4.0], "plant.payload": 1.2}
 
 
@@ -99,7 +108,7 @@ def pair_errors():
         m = metrics.compute(simulate_scenario(s), s)
         out[est, law] = max(m["tracking_error_max"])
         assert m["estimator"] == est and m["law"] == law.split("/")[0]
-        assert m["reads_true_state"] == (est == "true_velocity")
+        assert m["reads_true_state"] == (est not in REALIZABLE)
     return out
 
 
@@ -111,7 +120,7 @@ def test_every_estimator_law_pair_tracks_within_its_stated_bound(pair_errors, es
 @pytest.mark.parametrize("law", [OH1994_SAT, "super_twisting", "pd_gravity", "computed_torque"])
 def test_true_velocity_bounds_every_realizable_estimator(pair_errors, law):
     best = pair_errors["true_velocity", law]
-    for est in ESTIMATORS[:-1]:
+    for est in REALIZABLE:
         assert best <= 1.05 * pair_errors[est, law], (law, est, best, pair_errors[est, law])
 
 
@@ -442,3 +451,16 @@ def test_a_window_too_short_warns_and_has_no_ultimate_error():
     assert m["ultimate_tracking_error"] is None
     assert any("ultimate window" in w and "needs sim.duration" in w for w in m["warnings"])
     assert any("sim.window [0.9, 1] s is shorter" in w for w in m["warnings"])
+
+
+def test_every_registered_kind_is_in_the_pair_matrix_and_the_registry_is_the_one_list():
+    # The kind lists are derived from vsc_robot.registry everywhere: the scenario's checks, the families'
+    # modules and codes, this test's matrix. A kind added to one place only would fail here.
+    from vsc_robot import laws
+
+    assert scenario.ESTIMATOR_KINDS is registry.ESTIMATOR_KINDS and scenario.LAW_KINDS is registry.LAW_KINDS
+    assert tuple(estimators.MODULES) == estimators.KINDS == registry.ESTIMATOR_KINDS
+    assert tuple(laws.MODULES) == laws.KINDS == registry.LAW_KINDS
+    assert set(BOUND) == set(LAWS), "a law without its stated bound in the pair matrix"
+    for kind, mod in estimators.MODULES.items():
+        assert mod.__name__ == f"vsc_robot.estimators.{kind}"

@@ -132,6 +132,11 @@ def scenario_design(s: Scenario, nominal: NominalModel, path) -> Ch4Design:
 def estimator_params(s: Scenario, nominal: NominalModel, path, design: Ch4Design | None = None):
     """The typed parameters of the scenario's estimator: given values, else the rules of :mod:`vsc_robot.tuning`."""
     e = s.estimator
+    from vsc_robot.scenario import plugin_module
+
+    owner = plugin_module("estimator", e.kind)
+    if owner is not None:  # a kind that owns its configuration ([estimator.<kind>], docs/extending.md)
+        return owner.from_config(e.config_of(e.kind) or owner.Params(), s, nominal, path, design)
     if e.kind == "high_gain":
         if e.model_input:  # the thesis' observer, built exactly as before the option existed
             return HighGainParams(eps=e.eps, alpha1=e.alpha1, alpha2=e.alpha2)

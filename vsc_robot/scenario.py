@@ -195,6 +195,9 @@ class EstimatorSpec:
         init: The estimator's initial estimate: ``"e_hat0"`` (``initial.e_hat0``, the default) or
             ``"first_measurement"`` (e1_hat(0) = q_meas(0) - theta_d(0), e2_hat(0) = 0: what an
             estimator started from its first encoder reading knows; ``initial.e_hat0`` must stay "zero").
+        config: The ``[estimator.<kind>]`` tables of the kinds that own their configuration (a module with
+            ``Params`` and ``from_config``, see ``docs/extending.md``): (kind, that module's typed ``Params``)
+            pairs, sorted by kind (a tuple: the scenario stays hashable); filled from the file, never by hand.
     Fields of the other kinds are ignored, so that a sweep can switch ``estimator.kind``.
     """
 
@@ -212,6 +215,11 @@ class EstimatorSpec:
     ehgo_alpha: Vec = (3.0, 3.0, 1.0)
     ehgo_sigma_max: Vec = ()
     init: str = "e_hat0"
+    config: tuple = ()
+
+    def config_of(self, kind: str):
+        """The typed ``[estimator.<kind>]`` table of a plug-in kind, or None when the file gives none."""
+        return dict(self.config).get(kind)
 
 
 @dataclass(frozen=True)
@@ -405,8 +413,13 @@ class Scenario:
         return float(a), float(b or self.sim.duration)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain mapping (lists for tuples), suitable for TOML/JSON."""
-        return _plain(dataclasses.asdict(self))
+        """Plain mapping (lists for tuples), suitable for TOML/JSON; :func:`from_dict` reads it back.
+
+        A plug-in kind's configuration is written as the ``[estimator.<kind>]`` table it came from.
+        """
+        out = _plain(dataclasses.asdict(self))
+        out["estimator"].update({kind: table for kind, table in out["estimator"].pop("config", [])})
+        return out
 
 
 #: The part kinds a scenario may choose (each module's registry holds the same names).
@@ -523,9 +536,48 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     raise TypeError(f"unsupported annotation {tp!r} at {where}")  # programming error
 
 
+def plugin_module(family: str, kind: str):
+    """The module of a registered ``kind`` that owns its configuration (``Params`` and ``from_config``), else None.
+
+    Args:
+        family: ``"estimator"`` or ``"controller"`` (the scenario section).
+        kind: A key of that section.
+    """
+    kinds, package = {"estimator": (ESTIMATOR_KINDS, "vsc_robot.estimators"),
+                      "controller": (LAW_KINDS, "vsc_robot.laws")}[family]
+    if kind not in kinds:
+        return None
+    import importlib
+
+    mod = importlib.import_module(f"{package}.{kind}")
+    return mod if callable(getattr(mod, "from_config", None)) and dataclasses.is_dataclass(
+        getattr(mod, "Params", None)) else None
+
+
+def _plugin_tables(cls: type, raw: dict, where: str) -> tuple[dict, dict]:
+    """Splits ``[estimator.<kind>]`` tables of plug-in kinds off ``raw``: (the rest, kind -> typed Params)."""
+    family = {"EstimatorSpec": "estimator"}.get(cls.__name__) if cls.__module__ == __name__ else None
+    if family is None:
+        return raw, {}
+    rest, config = {}, {}
+    for key, value in raw.items():
+        mod = plugin_module(family, key) if isinstance(value, dict) else None
+        if key == "config" or mod is None:
+            rest[key] = value if key != "config" else _refuse_config(where)
+        else:
+            config[key] = build_dataclass(mod.Params, value, f"{where}.{key}")
+    return rest, config
+
+
+def _refuse_config(where: str):
+    raise ScenarioError(f"{where}.config: not a field of the file; give a kind's parameters as a "
+                        f"[{where}.<kind>] table")
+
+
 def build_dataclass(cls: type, raw: Any, where: str) -> Any:
     if not isinstance(raw, dict):
         raise ScenarioError(f"{where or 'scenario'}: expected a table, got {raw!r}")
+    raw, plugin_config = _plugin_tables(cls, raw, where)
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(raw) - names)
@@ -539,6 +591,8 @@ def build_dataclass(cls: type, raw: Any, where: str) -> Any:
     kwargs = {}
     for name, value in raw.items():
         kwargs[name] = _coerce(value, hints[name], f"{where}.{name}" if where else name)
+    if plugin_config:
+        kwargs["config"] = tuple(sorted(plugin_config.items()))
     return cls(**kwargs)
 
 
@@ -785,6 +839,12 @@ def apply_overrides(raw: dict[str, Any], overrides: dict[str, Any], root: type |
         cls: Any = root or Scenario
         node = out
         for k, part in enumerate(parts):
+            if cls is EstimatorSpec and k < len(parts) - 1 and plugin_module("estimator", part) is not None:
+                cls = plugin_module("estimator", part).Params  # --set estimator.<kind>.<field>: the kind's Params
+                node = node.setdefault(part, {})
+                if not isinstance(node, dict):
+                    raise ScenarioError(f"{'.'.join(parts[:k + 1])}: expected a table, got {node!r}")
+                continue
             names = {f.name: f for f in dataclasses.fields(cls)}
             if part not in names and (root or Scenario) is Scenario and dotted in MOVED:
                 raise ScenarioError(f"{dotted}: moved to {MOVED[dotted]} (the velocity estimator's parameters live "
