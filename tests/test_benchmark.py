@@ -154,7 +154,7 @@ def test_first_measurement_reads_the_sensors_first_sample_and_the_default_start_
 def test_the_steady_window_excludes_a_transient_the_test_injects():
     raw, spec = _shipped()
     a, need = benchmark.check_steady_window(raw, spec)
-    assert need == pytest.approx(benchmark.STEADY_DECAY * 0.5) and a >= need  # 6 x 1/min(m), the thesis' m = 2
+    assert need == pytest.approx(6 * 0.5) and a >= need  # the stated rule: 6 x 1/min(m), the thesis' m = 2
     small = benchmark.BenchmarkSpec(("eso",), ("oh1994",), spec.conditions[:1], spec.tuning, seeds=2, budget=0)
     run = next(r for r in benchmark.plan(raw, small)[0] if r.point["table"] == "steady" and r.point["seed"] == 0)
     s = scenario.from_dict({**run.scenario.to_dict(), "sim": {**run.scenario.to_dict()["sim"],
@@ -168,7 +168,7 @@ def test_the_steady_window_excludes_a_transient_the_test_injects():
     assert np.abs(traj.e1[traj.t <= 0.5, 0]).max() > 0.5 * injected_size  # the transient is there ...
     late = max(metrics.compute(traj, hit)["tracking_error_max"])
     # ... and the window the rule gives keeps at most e^-6 of it (plus 1 % of the cell: the table's resolution).
-    assert abs(late - steady) <= math.exp(-benchmark.STEADY_DECAY) * injected_size + 0.01 * steady, (late, steady)
+    assert abs(late - steady) <= math.exp(-6.0) * injected_size + 0.01 * steady, (late, steady)
 
 
 def test_a_window_that_starts_before_the_rule_allows_is_refused():
@@ -227,7 +227,7 @@ def test_the_observers_white_noise_gain_grows_like_eps_to_the_minus_three_halves
 
 def test_the_benchmark_runs_both_protocols_end_to_end_with_the_new_rows_intervals_and_figures(tmp_path, capsys):
     f, out = _file(tmp_path), tmp_path / "out"
-    assert main(["benchmark", str(f), "--out", str(out), "--parallel", "2", "--quiet"]) == 0
+    assert main(["benchmark", str(f), "--out", str(out), "--parallel", "1", "--quiet"]) == 0
     printed = capsys.readouterr().out
     d = out / "benchmarks" / "bm"
     with open(d / "benchmark.csv", newline="") as fh:
@@ -317,7 +317,7 @@ def test_a_users_controller_is_a_row_judged_like_the_others_with_the_same_start_
     small = (BENCH.replace('estimators = ["high_gain", "high_gain_no_d", "ehgo", "kalman", "true_velocity"]',
                            'estimators = ["high_gain"]').replace("budget = 2", "budget = 0"))
     f, src, out = _file(tmp_path, small), _docs_controller(tmp_path), tmp_path / "out"
-    args = ["benchmark", str(f), "--out", str(out), "--parallel", "2", "--quiet", "--no-recording",
+    args = ["benchmark", str(f), "--out", str(out), "--parallel", "1", "--quiet", "--no-recording",
             "--controller", f"{src}:make"]
     assert main(args) == 0
     printed = capsys.readouterr().out
