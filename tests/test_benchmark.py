@@ -289,6 +289,13 @@ def test_the_interval_is_students_and_ties_are_overlaps():
     assert benchmark.parse_ci(benchmark.fmt_ci(0.00912, 0.00021, 1e3)) == (9.1, 0.2)
 
 
+def test_the_quick_form_keeps_the_protocols_on_fewer_conditions_seeds_and_candidates():
+    _, spec = _shipped()
+    q = benchmark.quick(spec)
+    assert (q.seeds, q.tuning_seeds, len(q.grid())) == (3, 1, 3) and [c for c, _ in q.conditions] == ["clean", "noise"]
+    assert q.estimators == spec.estimators and q.laws == spec.laws and q.tuned_pairs()  # the same rows, both protocols
+
+
 @pytest.mark.parametrize("edit, field", [
     ('estimators = ["high_gain", "high_gain_no_d", "ehgo", "kalman", "true_velocity"]', "benchmark.estimators"),
     ('laws = ["computed_torque"]', "benchmark.laws"),
