@@ -5,7 +5,8 @@ Usage: python scripts/bench_compile.py [--scenario oh1994_two_link] [--repeat 1]
 Each repetition runs the scenario (0.5 s of simulated time) in a new process with an empty numba cache
 (a temporary ``NUMBA_CACHE_DIR``), then once more with the cache that run filled, and prints the compile
 time per kernel, the warm load time and the loop time. The target (issue 17) is a cold compile of at most
-15 s on a quiet 2-core machine; on a loaded machine it reads several times longer. This is a benchmark
+15 s on a quiet 2-core machine; on a loaded machine the wall time reads several times longer, the CPU
+time (also printed) much less so. This is a benchmark
 printing what it measured, not a timed test.
 """
 
@@ -19,7 +20,7 @@ import sys
 import tempfile
 
 CHILD = r"""
-import json, sys, time
+import json, resource, sys, time
 t0 = time.perf_counter()
 from vsc_robot import jit, scenario
 from vsc_robot.build import build
@@ -28,10 +29,12 @@ t_import = time.perf_counter() - t0
 s = scenario.load(sys.argv[1], {"sim.duration": 0.5})
 setup = build(s)
 t1 = time.perf_counter()
+u1 = resource.getrusage(resource.RUSAGE_SELF).ru_utime
 traj = simulate_setup(setup)
 total = time.perf_counter() - t1
+cpu = resource.getrusage(resource.RUSAGE_SELF).ru_utime - u1
 print(json.dumps({"import_s": t_import, "compile_s": jit.CLOCK.seconds, "loop_s": total - jit.CLOCK.seconds,
-                  "by_kernel": jit.CLOCK.by_kernel, "steps": len(traj.t)}))
+                  "by_kernel": jit.CLOCK.by_kernel, "steps": len(traj.t), "cpu_s": cpu}))
 """
 
 TARGET_S = 15.0
@@ -56,10 +59,12 @@ def main() -> None:
             cold = _child(args.scenario, cache)
             warm = _child(args.scenario, cache)
         kern = ", ".join(f"{k} {v:.1f} s" for k, v in sorted(cold["by_kernel"].items(), key=lambda kv: -kv[1]))
-        print(f"[{i + 1}] cold: compile {cold['compile_s']:.1f} s ({kern}); import {cold['import_s']:.1f} s; "
+        print(f"[{i + 1}] cold: compile {cold['compile_s']:.1f} s wall, {cold['cpu_s']:.1f} s CPU ({kern}); "
+              f"import {cold['import_s']:.1f} s; "
               f"loop {cold['loop_s'] * 1e3:.0f} ms for {cold['steps']:,} steps")
         print(f"    warm: load {warm['compile_s']:.2f} s; loop {warm['loop_s'] * 1e3:.0f} ms; "
-              f"cold / target {cold['compile_s'] / TARGET_S:.2f} (target <= 1 on a quiet machine)")
+              f"cold / target {cold['compile_s'] / TARGET_S:.2f} wall, {cold['cpu_s'] / TARGET_S:.2f} CPU "
+              f"(target <= 1 on a quiet machine, where wall ~ CPU)")
 
 
 if __name__ == "__main__":
