@@ -421,13 +421,13 @@ def advise(plan: AdvisePlan, *, parallel: int | None = None, progress: bool = Tr
             "probe_usable_without": bool(without[probe_eps] <= RANGE_FACTOR * best_error),
             "failed_without": reasons})
     limited_by, why = _limit(attributed, reaches_smallest, probe_eps)
+    eps_matters, eps_verdict = _eps_verdict(errors, attributed)
 
     best_dir = res.directory / "runs" / res.outcomes[best_index].name
     from vsc_robot.trajectory import Trajectory
 
     check = window_check(Trajectory.load(best_dir / "trajectory.npz"), window)
     warnings = []
-    eps_matters, eps_verdict = _eps_verdict(errors, attributed)
     if not check["late"]:
         warnings.append(f"the error still decays inside the window (first half / second half = {check['ratio']:.3g} "
                         f"> {LATE_RATIO}): start the window later (--window) or run longer (--duration)")
@@ -459,13 +459,13 @@ def advise(plan: AdvisePlan, *, parallel: int | None = None, progress: bool = Tr
         "eps_range": [eps[last], eps[first]], "range_factor": RANGE_FACTOR,
         "eps_range_reaches": {"smallest_eps": reaches_smallest, "largest_eps": first == 0},
         "per_joint": per_joint, "probe_eps": probe_eps, "limited_by": limited_by, "limited_by_reason": why,
+        "eps_matters": eps_matters, "eps_verdict": eps_verdict,
         "mechanisms": attributed,
         "window_check": check, "warnings": warnings, "n_failed": len(failed),
         "table": table,
         "sweep_dir": str(res.directory), "wall_time_s": time.perf_counter() - t0,
     }
     advice = _json_safe(advice)
-        "eps_matters": eps_matters, "eps_verdict": eps_verdict,
     write_advice(plan.out_dir, advice)
     return advice
 
@@ -481,12 +481,6 @@ def _json_safe(x: Any) -> Any:
     return x
 
 
-def _limit(attributed: list[dict], reaches_smallest: bool, probe_eps: float) -> tuple[str, str]:
-    """limited_by and the sentence that backs it (see the module docstring)."""
-    if reaches_smallest:
-        return "none", (f"eps_range reaches the grid's smallest eps ({probe_eps:g} s): nothing limits small eps "
-                        "within the grid")
-    small = [m for m in attributed if m["small_eps"]]
 #: The error changing less than this factor over the whole eps grid means eps does not matter here.
 EPS_INSENSITIVE = 1.5
 
@@ -523,6 +517,12 @@ def _eps_verdict(errors: list, attributed: list[dict]) -> tuple[bool, str]:
                    f"(< {EPS_INSENSITIVE:g}x); {dom}")
 
 
+def _limit(attributed: list[dict], reaches_smallest: bool, probe_eps: float) -> tuple[str, str]:
+    """limited_by and the sentence that backs it (see the module docstring)."""
+    if reaches_smallest:
+        return "none", (f"eps_range reaches the grid's smallest eps ({probe_eps:g} s): nothing limits small eps "
+                        "within the grid")
+    small = [m for m in attributed if m["small_eps"]]
 
     def factor(m):
         f = m["factor_probe"]
@@ -634,6 +634,8 @@ def format_advice(advice: dict) -> str:
     mu = advice["mu_grid"] is not None
     lines = [f"advise {advice['scenario']}: {advice['grid_rule']}; window [{a:g}, {b:g}] s; E = worst joint's "
              f"tracking_error_max"]
+    if advice.get("eps_matters") is False:  # the headline: no eps advice is worth reading before this
+        lines.append(f"NOTE: {advice['eps_verdict']}")
     head = ["eps [ms]"] + (["mu"] if mu else []) + ["E [rad]", "E/best", "tau_cmd TV/s", "tau TV/s", "status"]
     rows = []
     for r in advice["table"]:
@@ -658,8 +660,6 @@ def format_advice(advice: dict) -> str:
         pe, be = advice["probe_eps"] * 1e3, advice["best_eps"] * 1e3
         lines.append(f"  each imperfection removed alone: E with / without (factor) at the probe eps = {pe:.4g} ms "
                      f"and at the best eps = {be:.4g} ms")
-    if advice.get("eps_matters") is False:  # the headline: no eps advice is worth reading before this
-        lines.append(f"NOTE: {advice['eps_verdict']}")
         for m in advice["mechanisms"]:
             def cell(w, wo, f):
                 return (f"{'-' if w is None else f'{w:.3g}'} / {'-' if wo is None else f'{wo:.3g}'} "
