@@ -231,8 +231,6 @@ def test_command_line_conflicts_are_errors(tmp_path):
     with pytest.raises(ScenarioError, match=r"estimator\.eps: both swept"):
         sweep.sweep(BASE, grid=[("estimator.eps", [0.01])], overrides={"estimator.eps": 0.02}, out_root=tmp_path,
                     progress=False)
-    with pytest.raises(ScenarioError, match=r"--scheduler: required"):
-        sweep.sweep(BASE, executor="dask", out_root=tmp_path, progress=False)
     with pytest.raises(ScenarioError, match=r"--executor: must be one of local, dask"):
         sweep.sweep(BASE, executor="slurm", out_root=tmp_path, progress=False)
     # Same last name component in two swept fields: names spell the fields out and stay distinct.
@@ -258,6 +256,11 @@ def test_dask_executor_on_a_local_cluster_gives_the_local_table(tmp_path):
     assert (tmp_path / "dask" / "sweeps" / "d" / "summary.csv").read_text() == (tmp_path / "local" / "sweeps" / "d" / "summary.csv").read_text()
     for o in res.outcomes:
         assert (tmp_path / "dask" / "sweeps" / "d" / "runs" / o.name / "metrics.json").is_file()
+    # --executor dask with no --scheduler: a local cluster started for the sweep, the same table.
+    auto = sweep.sweep(BASE, grid=grid, overrides=SHORT, out_root=tmp_path / "auto", name="d", executor="dask",
+                       record=False, progress=False)
+    assert auto.n_executed == 2 and auto.n_failed == 0
+    assert (tmp_path / "auto" / "sweeps" / "d" / "summary.csv").read_text() == (tmp_path / "local" / "sweeps" / "d" / "summary.csv").read_text()
 
 
 # --------------------------------------------------------------------------- recordings

@@ -50,7 +50,7 @@ def _window_text(w) -> str:
     return f"[{w[0]:.4g}, {w[1]:.4g}] s"
 
 
-def format_run_summary(name: str, s, m: dict, n_steps: int, wall_time_s: float) -> str:
+def format_run_summary(name: str, s, m: dict, n_steps: int, wall_time_s: float, compile_time_s: float = 0.0) -> str:
     """What ``vsc-robot run`` prints: the parts, the windows, a metric x joint table with units, warnings."""
     law = m.get("law")
     head = (f"run {name}: {m['controller']}"
@@ -93,7 +93,9 @@ def format_run_summary(name: str, s, m: dict, n_steps: int, wall_time_s: float) 
     lines.append("  ".join(scal))
     lines += [f"warning: {w}" for w in m.get("warnings") or []]
     lines.append(f"{n_steps:,} control steps in {wall_time_s:.2f} s wall time ("
-                 f"{tables.rate(n_steps / wall_time_s) if wall_time_s > 0 else '- steps/s'})")
+                 f"{tables.rate(n_steps / wall_time_s) if wall_time_s > 0 else '- steps/s'})"
+                 + (f" + {compile_time_s:.1f} s compiling the kernels (first run only)"
+                    if compile_time_s >= 0.5 else ""))
     return "\n".join(lines)
 
 
@@ -103,6 +105,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     from vsc_robot import testbed
 
+    from vsc_robot import jit
+
+    jit.announce_to(sys.stderr)  # a cold first run says it is compiling, before the silence
     ov = overrides_from_args(args)
     budget = check_wall_timeout(args.wall_timeout)
     s = scenario.load(args.scenario or scenario.DEFAULT_SCENARIO, ov)
@@ -129,7 +134,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if res.status != "ok":
         print(f"run {name}: FAILED: {res.reason}", file=sys.stderr)
         return 1
-    print(format_run_summary(name, s, res.metrics, res.n_steps, res.wall_time_s))
+    print(format_run_summary(name, s, res.metrics, res.n_steps, res.wall_time_s, res.compile_time_s))
     print(f"wrote {res.directory}/")
     return 0
 

@@ -14,13 +14,13 @@ import hashlib
 import json
 import re
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from vsc_robot import metrics as metrics_mod
-from vsc_robot import outputs, preflight
+from vsc_robot import jit, outputs, preflight
 from vsc_robot.build import BatchSetup, Rig, Setup, build, build_batch
 from vsc_robot.errors import ScenarioError, SimulationDiverged
 from vsc_robot.scenario import Scenario
@@ -38,8 +38,9 @@ class RunResult:
         reason: Failure reason (empty when ok).
         metrics: The metrics mapping (empty when failed).
         directory: Output directory, or None if nothing was written.
-        wall_time_s: Wall-clock seconds spent simulating.
+        wall_time_s: Wall-clock seconds spent simulating, without compiling the kernels.
         n_steps: Control steps simulated.
+        compile_time_s: Seconds this run spent compiling (or loading) the loop's kernels (:mod:`vsc_robot.jit`).
     """
 
     name: str
@@ -49,6 +50,7 @@ class RunResult:
     directory: Path | None = None
     wall_time_s: float = 0.0
     n_steps: int = 0
+    compile_time_s: float = 0.0
 
 
 #: Directory names under an output root that hold sweeps and benchmarks, never a single run.
@@ -171,9 +173,12 @@ def run(s: Scenario, out_root: str | Path, *, name: str | None = None, record: b
     setup = build(s)  # invalid input raises here, before anything is written
     preflight.check_run(out_root, name, s.sim.duration, s.control_dt, setup.plant.n_joints,
                         keep_trajectory=keep_trajectory)
+    c0 = jit.CLOCK.seconds
     t0 = time.perf_counter()
     outcome = _isolated(lambda: _closed_loop(setup), wall_timeout, f"run {name}")
-    return write_run(setup, outcome, out_root, name, record, time.perf_counter() - t0, keep_trajectory)
+    compile_s = jit.CLOCK.seconds - c0  # the loop's time is reported without the one-off compile
+    res = write_run(setup, outcome, out_root, name, record, time.perf_counter() - t0 - compile_s, keep_trajectory)
+    return replace(res, compile_time_s=compile_s)
 
 
 def _isolated(fn, wall_timeout: float | None, what: str):
