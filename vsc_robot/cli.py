@@ -123,7 +123,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                         identity={"controller": testbed.absolute_spec(args.controller)})
         _prepare_out(args.out)
         # In a child process, so that Ctrl-C, SIGTERM and --wall-timeout stop even a controller stuck in
-        # compiled code (testbed.run_isolated).
+        # compiled code (isolation.run_isolated).
         res = testbed.write_controller_run(s, controller, args.out, name=name, record=not args.no_recording,
                                            provenance=testbed.controller_provenance(args.controller, controller),
                                            isolate=True, wall_timeout=budget)

@@ -160,7 +160,7 @@ def run(s: Scenario, out_root: str | Path, *, name: str | None = None, record: b
         record: Write ``recording.rrd``.
         keep_trajectory: Write ``trajectory.npz`` (a sweep that keeps metrics only does not).
         wall_timeout: The run's wall-clock budget, s (None: none). With one, the closed loop runs in a child
-            process (:func:`vsc_robot.testbed.run_isolated`) that is stopped when it runs out, raising
+            process (:func:`vsc_robot.isolation.run_isolated`) that is stopped when it runs out, raising
             :class:`~vsc_robot.errors.WallTimeout` with nothing written.
 
     Returns:
@@ -184,7 +184,7 @@ def run(s: Scenario, out_root: str | Path, *, name: str | None = None, record: b
 def _isolated(fn, wall_timeout: float | None, what: str):
     if not wall_timeout:
         return fn()
-    from vsc_robot.testbed import run_isolated
+    from vsc_robot.isolation import run_isolated
 
     return run_isolated(fn, wall_timeout=wall_timeout, what=what)
 

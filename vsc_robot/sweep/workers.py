@@ -51,7 +51,7 @@ def execute_one(s: Scenario, runs_dir: str, name: str, keep: str, controller: st
 
     ``controller``: a user's controller spec (``FILE.py:NAME``), made for ``s`` in the worker and run
     instead of the scenario's composition, in a child process of the worker
-    (:func:`vsc_robot.testbed.run_isolated`: a controller stuck in compiled code can still be stopped).
+    (:func:`vsc_robot.isolation.run_isolated`: a controller stuck in compiled code can still be stopped).
     ``wall_timeout``: the run's wall-clock budget, s (None: none); past it the run fails with that reason.
     Top-level (picklable) so process pools and Dask workers can call it.
     """
@@ -301,7 +301,7 @@ def _pool_map(ctx: Any, batches: list[list[PlannedRun]], runs_dir: Path, keep: s
             for o in outcomes:
                 on_done(o)
     except BaseException:
-        from vsc_robot.testbed import _interrupts_held
+        from vsc_robot.isolation import _interrupts_held
 
         with _interrupts_held():  # a second Ctrl-C must not cut the workers' stop short
             _stop_pool(pool)
