@@ -118,7 +118,7 @@ def test_every_estimator_law_pair_tracks_within_its_stated_bound(pair_errors, es
 
 
 @pytest.mark.parametrize("law", [OH1994_SAT, "super_twisting", "pd_gravity", "computed_torque"])
-def test_true_velocity_bounds_every_realizable_estimator(pair_errors, law):
+def test_true_velocity_sits_within_5_percent_of_every_realizable_estimator_with_the_continuous_laws(pair_errors, law):
     best = pair_errors["true_velocity", law]
     for est in REALIZABLE:
         assert best <= 1.05 * pair_errors[est, law], (law, est, best, pair_errors[est, law])

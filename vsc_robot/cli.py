@@ -60,8 +60,8 @@ def format_run_summary(name: str, s, m: dict, n_steps: int, wall_time_s: float, 
             + f", payload={s.plant.payload:g} kg, T={s.sim.duration:g} s")
     lines = [head]
     if m.get("reads_true_state"):
-        lines.append("note: estimator true_velocity READS THE PLANT'S TRUE VELOCITY: an upper bound, not a "
-                     "realizable controller")
+        lines.append("note: estimator true_velocity READS THE PLANT'S TRUE VELOCITY: the ideal sensor, not a "
+                     "realizable controller (and not an upper bound on accuracy)")
     if law == "oh1994":
         lines.append(design_source(s))
     window = m["window"]

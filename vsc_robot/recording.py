@@ -277,8 +277,8 @@ def _design_markdown(name: str, traj: Trajectory, design: Ch4Design | None) -> s
     lines = [f"# {name}", "", f"controller: {traj.info.get('controller', '?')}", "",
              f"{len(traj.t)} control steps, t = {traj.t[0]:g} .. {traj.t[-1]:g} s, {traj.n_joints} joints.", ""]
     if traj.info.get("reads_true_state"):
-        lines += ["**READS THE PLANT'S TRUE VELOCITY** (estimator true_velocity): an upper bound, not a "
-                  "realizable controller.", ""]
+        lines += ["**READS THE PLANT'S TRUE VELOCITY** (estimator true_velocity): the ideal sensor, not a "
+                  "realizable controller (and not an upper bound on accuracy).", ""]
     if design is not None:
         lines += ["| joint | m | beta | rho_const | Sa_min | Sa_max | Sb_min | Sb_max |",
                   "|---|---|---|---|---|---|---|---|"]

@@ -13,7 +13,8 @@ Pinocchio call); any other controller follows the protocol of :mod:`vsc_robot.co
 returned torque is what the plant gets.
 
 The plant's true velocity goes to a controller only when its estimator is ``true_velocity``
-(``Composition.reads_true_state``): an upper bound, not a realizable controller.
+(``Composition.reads_true_state``): the ideal sensor, not a realizable controller (and not an upper
+bound on accuracy: an estimate can track better).
 """
 
 from __future__ import annotations

@@ -1,4 +1,7 @@
-"""NOT REALIZABLE ON A ROBOT: the plant's true velocity, as an upper bound for the estimators.
+"""NOT REALIZABLE ON A ROBOT: the plant's true velocity, the ideal sensor to compare estimators with.
+
+It is not an upper bound on accuracy: with a discontinuous law a filtered estimate can track better
+(``docs/benchmark.md``).
 
     e1_hat = q_meas - theta_d,    e2_hat = qdot_true - theta_d'
 
