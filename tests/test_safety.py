@@ -1034,7 +1034,9 @@ def test_an_interrupt_ends_a_run_or_sweep_with_a_stuck_controller_within_10_s(tm
 
 @pytest.mark.slow
 def test_three_ctrl_c_during_a_sweep_print_one_line(tmp_path):
-    proc = subprocess.Popen([*CLI, "sweep", str(BASE), "--grid", "sim.duration=20,20.5,21,21.5", "--batch", "1",
+    # 40 runs of ~1 s each on a quiet machine (~20 s in all): the interrupts at 8 s land mid-sweep whether the
+    # kernels are cached or still compiling (4 runs finished before 8 s on a quiet machine with a warm cache).
+    proc = subprocess.Popen([*CLI, "sweep", str(BASE), "--grid", "sim.duration=20:23.9:40", "--batch", "1",
                              "--parallel", "2", "--no-recording", "--quiet", "--out", str(tmp_path), "--name", "sw"],
                             env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)

@@ -364,9 +364,14 @@ def test_a_sweep_of_a_users_controller_runs_it_at_every_point_and_never_passes_f
         assert [row["tracking_error_max_1"], row["tracking_error_max_2"]] == pytest.approx(m["tracking_error_max"],
                                                                                             rel=1e-12)
     assert all(o.metrics["law"] is None and o.metrics["controller"] == "user controller pd" for o in res.outcomes)
-    # The scenario's own composition, swept into the same directory, runs afresh: a user's run is not its run.
-    again = sweep("oh1994_two_link", name=res.directory.name, **common)
-    assert again.n_executed == 2 and again.n_skipped == 0
+    # The scenario's own composition never takes a user's run for its own: swept into the same directory it
+    # is refused (a sweep directory holds one configuration), and under its own name it runs afresh.
+    from vsc_robot.errors import OutputError
+
+    with pytest.raises(OutputError, match=r"another configuration \(its controller differs\).*--name"):
+        sweep("oh1994_two_link", name=res.directory.name, **common)
+    again = sweep("oh1994_two_link", **common)
+    assert again.directory != res.directory and again.n_executed == 2 and again.n_skipped == 0
     assert all(o.metrics["law"] == "oh1994" for o in again.outcomes)
 
 

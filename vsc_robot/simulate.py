@@ -319,9 +319,8 @@ def protocol_signals(controller) -> tuple[tuple[str, ...], dict]:
             for k, v in info.items()):
         raise ControllerError(f"controller.signal_info: must map a signal name to (description, unit), got "
                               f"{type(info).__name__} {str(info)[:60]!r}")
-    if names and not hasattr(controller, "signals"):
-        raise ControllerError(f"controller.signals: missing; a controller with signal_names {list(names)[:4]} must "
-                              f"have signals, an array of shape ({len(names)}, n joints)")
+    # ``signals`` itself is read after each call (protocol_signal_values): a controller may create it in its
+    # first __call__ (the README's example does), so its absence before the run is no error.
     return tuple(names), dict(info)
 
 
@@ -330,6 +329,9 @@ def protocol_signal_values(controller, names: tuple[str, ...], n: int, t: float)
     try:
         return np.asarray(controller.signals, float).reshape(len(names), n)
     except Exception as exc:  # noqa: BLE001 - the user's object (a str, a wrong shape, an __array__ that raises)
+        if not hasattr(controller, "signals"):
+            raise ControllerError(f"controller.signals: missing at t = {t:.4f} s; a controller with signal_names "
+                                  f"{list(names)[:4]} must set signals, numbers of shape ({len(names)}, {n})") from None
         raise ControllerError(f"controller.signals at t = {t:.4f} s: expected numbers of shape ({len(names)}, {n}) "
                               f"(one row per signal name), got {type(getattr(controller, 'signals', None)).__name__} "
                               f"({type(exc).__name__})") from None
