@@ -188,3 +188,14 @@ def test_a_part_that_breaks_a_contract_is_named_at_registration(broken, message)
 
     with pytest.raises(parts.PartContractError, match=r"estimator 'fake' \(fake_estimator\): " + message):
         parts.check_registry("estimator", {"fake": _fake_part(**broken)})
+
+
+def test_the_fast_tiers_measured_slow_list_names_real_tests():
+    # tests/conftest.py moves the measured slow tests to the slow tier by name: a renamed test would
+    # silently come back to the fast tier, so every name must still be a test function.
+    import conftest
+
+    defined = set()
+    for f in (PKG.parent / "tests").glob("test_*.py"):
+        defined |= {n.name for n in ast.walk(ast.parse(f.read_text())) if isinstance(n, ast.FunctionDef)}
+    assert conftest.SLOW_MEASURED - defined == set()
