@@ -4,8 +4,7 @@ Two tiers: ``python -m pytest -m "not slow"`` (the fast tier, a first check afte
 (what CI runs). A test is in the slow tier if it is marked ``@pytest.mark.slow`` where it is defined, or named
 in :data:`SLOW_MEASURED`: the tests that took 2 s or more on a quiet 2-core machine
 (``python -m pytest -m "not slow" --durations=40``), with their parametrizations, and the tests sharing the
-pair matrix's fixture. The safety tests under a minute stay in the fast tier (issue 23), except the two
-longest. Every module stays exercised by the fast tier's other tests.
+pair matrix's fixture. Every module stays exercised by the fast tier's other tests.
 
 A shell that starts pytest in the background (``pytest &`` in a script, some CI runners) starts it with SIGINT
 ignored, and an ignored signal stays ignored in every child process: the tests that press Ctrl-C on a
@@ -28,6 +27,7 @@ SLOW_MEASURED = frozenset({
     "test_a_users_controller_is_a_row_judged_like_the_others_with_the_same_start_and_resumed_by_its_code",
     "test_a_viewer_that_goes_away_is_viewer_unavailable_not_a_write_failure",
     "test_advisors_best_eps_is_the_shipped_sweeps_measured_minimum_and_its_range_brackets_it",
+    "test_an_e0_with_a_million_entries_is_blamed_on_initial_e0",
     "test_certify_cli_writes_its_outputs_and_bad_input_writes_nothing",
     "test_certify_refuses_an_interval_well_beyond_rated_naming_the_joint_and_the_headroom",
     "test_chapter_subcommands",
@@ -42,15 +42,20 @@ SLOW_MEASURED = frozenset({
     "test_outputs_are_written",
     "test_pool_workers_die_with_a_sweep_killed_by_sigkill",
     "test_readme_chapter_examples_are_what_the_commands_print",
+    "test_report_does_not_replace_a_run_or_a_users_directory_with_figures",
     "test_run_report_without_scenario_skips_tool_path",
     "test_scenario_file_loads_and_runs_briefly",
     "test_screenshot_without_a_viewer_is_a_one_line_error",
+    "test_sigint_during_a_pool_sweep_keeps_complete_runs_only_and_stops_the_workers",
+    "test_sigint_during_run_exits_130_with_one_line_and_writes_nothing",
+    "test_stdout_closed_early_is_not_a_traceback",
     "test_super_twisting_drives_sigma_into_its_order_h_squared_band",
     "test_the_benchmark_runs_both_protocols_end_to_end_with_the_new_rows_intervals_and_figures",
     "test_the_design_certifies_the_rated_interval_and_every_torque_fits",
     "test_the_readme_table_agrees_with_the_shipped_benchmark_within_its_intervals",
     "test_the_steady_window_excludes_a_transient_the_test_injects",
     "test_true_velocity_sits_within_5_percent_of_every_realizable_estimator_with_the_continuous_laws",
+    "test_wall_timeout_stops_a_stuck_compiled_controller",
     "test_with_the_sgn_law_every_good_estimator_sits_at_the_sampling_floor",
 })
 
