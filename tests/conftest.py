@@ -3,8 +3,8 @@
 Two tiers: ``python -m pytest -m "not slow"`` (the fast tier, a first check after an edit) and the full suite
 (what CI runs). A test is in the slow tier if it is marked ``@pytest.mark.slow`` where it is defined, or named
 in :data:`SLOW_MEASURED`: the tests that took 2 s or more on a quiet 2-core machine
-(``python -m pytest -m "not slow" --durations=40``), with their parametrizations, and the tests sharing the
-pair matrix's fixture. Every module stays exercised by the fast tier's other tests.
+(``python -m pytest -m "not slow" --durations=40``, twice: the second pass took the next six, 4-14 s, that the
+first had hidden), with their parametrizations, and the tests sharing the pair matrix's fixture. Every module stays exercised by the fast tier's other tests.
 
 A shell that starts pytest in the background (``pytest &`` in a script, some CI runners) starts it with SIGINT
 ignored, and an ignored signal stays ignored in every child process: the tests that press Ctrl-C on a
@@ -22,6 +22,12 @@ if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
 
 #: Test functions measured at 2 s or more (all their parametrizations join the slow tier).
 SLOW_MEASURED = frozenset({
+    "test_cases_peak_in_x2_and_u_the_bounded_design_does_not",
+    "test_arm_tracks_path_with_payload_uncertainty",
+    "test_noise_is_what_limits_small_eps_on_the_noisy_sweep",
+    "test_plant_follows_its_ode",
+    "test_fresh_samples_never_exceed_N",
+    "test_the_mismatch_bound_holds_for_plants_drawn_inside_the_bounds",
     "test_a_2ms_delay_raises_the_error_floor_but_not_the_smallest_usable_eps",
     "test_a_second_sweep_into_a_running_sweeps_directory_refuses_and_the_first_is_unharmed",
     "test_a_users_controller_is_a_row_judged_like_the_others_with_the_same_start_and_resumed_by_its_code",
