@@ -198,9 +198,10 @@ class Composition:
 class CompositionBatch:
     """R compositions of the same estimator and law kinds stepped in lockstep (a sweep's batch).
 
-    Each run keeps its own parameters, state and path table (its Composition's); per step the loop
-    (:func:`vsc_robot.simulate.simulate_batch`) makes one Pinocchio pass over a forest of the R nominal
-    models (:func:`vsc_robot.nominal.forest_all_terms_views`) and two kernel calls for all runs. The
+    Each run keeps its own parameters, state, path table and Pinocchio ``Data`` (its Composition's); per
+    step the loop (:func:`vsc_robot.simulate.simulate_batch`) refreshes each run's nominal terms with its
+    own Pinocchio call (per-arm terms: the cost is linear in R, where one model of R arms grew
+    superlinearly on the Panda) and makes one kernel call for all runs, MuJoCo's step included. The
     arithmetic per run is the single composition's, so each run's torques are bit for bit those it
     would get alone (tested).
 
@@ -209,8 +210,6 @@ class CompositionBatch:
     """
 
     def __init__(self, compositions: list[Composition]):
-        from vsc_robot.nominal import forest_all_terms_views
-
         if not compositions:
             raise ValueError("CompositionBatch: at least one composition")
         c0 = compositions[0]
@@ -224,9 +223,6 @@ class CompositionBatch:
         self.control_dt = c0.control_dt
         self.est_code, self.law_code = c0.estimator.code, c0.law.code
         self.reads_true_state = c0.reads_true_state
-        self.all_terms, self.h0, self.nle, self.g0 = forest_all_terms_views([c.nominal for c in compositions])
-        self.eval_point = np.zeros((2, self.n_runs * self.n_joints))  # stacked (q_eval; v_eval)
-        self.active = np.ones(self.n_runs, dtype=np.bool_)
         self.signal_names = c0.signal_names
         self.signal_info = c0.signal_info
         self.est_mat = np.stack([c.estimator.mat for c in compositions])
@@ -234,10 +230,9 @@ class CompositionBatch:
         self.reset()
 
     def reset(self) -> None:
-        """Every run back to its initial estimate; all active."""
+        """Every run back to its initial estimate."""
         for c in self.compositions:
             c.reset()
         self.est_mat[:] = np.stack([c.estimator.mat for c in self.compositions])
         self.law_mat[:] = np.stack([c.law.mat for c in self.compositions])
-        self.eval_point[:] = 0.0
-        self.active[:] = True
+

@@ -103,3 +103,69 @@ def compile_for(kernel, *args):
     signature = tuple(numba.types.literal(int(a)) if name in LITERAL_ARGS else numba.typeof(a)
                       for name, a in zip(names, args))
     return compile_kernel(kernel, signature)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Arrays by address: a kernel called once per step pays numba's unboxing for every array argument (~0.05 us each,
+# measured); the loop passes one table of addresses and shapes instead and the kernel rebuilds its arrays from it
+# (numba.carray / numba.farray: no copy, no allocation). The caller keeps the arrays alive while the kernel runs.
+
+#: Columns of an address table row: the array's address, then its shape (unused trailing dimensions are 1).
+ADDR, D0, D1, D2 = 0, 1, 2, 3
+TABLE_COLS = 4
+
+
+def table_row(a) -> list[int]:
+    """[address, d0, d1, d2] of a contiguous float64 or int64 array of at most 3 dimensions (checked)."""
+    import numpy as np
+
+    if a.dtype not in (np.float64, np.int64) or a.ndim > 3 or not (a.flags.c_contiguous or a.flags.f_contiguous):
+        raise ValueError(f"address table: expected a contiguous float64/int64 array of <= 3 dimensions, got "
+                         f"{a.dtype} shape {a.shape}")
+    shape = list(a.shape) + [1] * (3 - a.ndim)
+    return [int(a.ctypes.data), *shape]
+
+
+def _make_ptr_intrinsic(dtype):
+    from numba import types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def as_pointer(typingctx, addr):
+        if not isinstance(addr, types.Integer):
+            return None
+        sig = types.CPointer(dtype)(addr)
+
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+        return sig, codegen
+    return as_pointer
+
+
+def _make_call_intrinsic():
+    from llvmlite import ir
+    from numba import types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def call_void_pp(typingctx, fn, a, b):
+        """Calls the C function ``void fn(void *, void *)`` at address ``fn`` (mj_step's signature)."""
+        if not all(isinstance(x, types.Integer) for x in (fn, a, b)):
+            return None
+        sig = types.void(fn, a, b)
+
+        def codegen(context, builder, signature, args):
+            vp = ir.IntType(8).as_pointer()
+            fnty = ir.FunctionType(ir.VoidType(), [vp, vp])
+            f = builder.inttoptr(args[0], fnty.as_pointer())
+            builder.call(f, [builder.inttoptr(args[1], vp), builder.inttoptr(args[2], vp)])
+            return context.get_dummy_value()
+        return sig, codegen
+    return call_void_pp
+
+
+import numba as _numba  # noqa: E402
+
+f64_pointer = _make_ptr_intrinsic(_numba.types.float64)
+i64_pointer = _make_ptr_intrinsic(_numba.types.int64)
+call_void_pp = _make_call_intrinsic()

@@ -61,6 +61,10 @@ class Plant:
         """``n_substeps`` physics steps with the controls already in ``ctrl``."""
         mujoco.mj_step(self.model, self.data, n_substeps)
 
+    def c_step(self) -> tuple[int, int, int] | None:
+        """(address of MuJoCo's C ``mj_step``, of this model, of this data), for a compiled loop (see :func:`c_step`)."""
+        return c_step(self.model, self.data)
+
     def bare_step(self) -> None:
         """One ``mj_step`` with the current controls (benchmark baseline)."""
         mujoco.mj_step(self.model, self.data)
@@ -162,11 +166,49 @@ class BatchPlant:
         """``n_substeps`` physics steps with the controls already in ``ctrl``."""
         mujoco.mj_step(self.model, self.data, n_substeps)
 
+    def c_step(self) -> tuple[int, int, int] | None:
+        """(address of MuJoCo's C ``mj_step``, of this model, of this data), for a compiled loop (see :func:`c_step`)."""
+        return c_step(self.model, self.data)
+
     def simulator_warnings(self) -> str:
         """MuJoCo's instability warnings raised so far ("" if none); any means the batch was reset."""
         bad = [w for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                            mujoco.mjtWarning.mjWARN_BADQACC) if self.data.warning[int(w)].number]
         return ", ".join(w.name for w in bad)
+
+
+@functools.cache
+def _c_mj_step() -> int:
+    """Address of ``mj_step`` in the libmujoco the bindings loaded (0 if it cannot be found)."""
+    import ctypes
+    import glob
+    import os
+
+    folder = os.path.dirname(mujoco.__file__)
+    for path in sorted(glob.glob(os.path.join(folder, "libmujoco.so*")) + glob.glob(os.path.join(folder, "libmujoco*.dylib"))):
+        if "filament" in os.path.basename(path):
+            continue
+        try:  # RTLD_NOLOAD: the copy already loaded (its error handler is the bindings'), never a second one
+            lib = ctypes.CDLL(path, mode=getattr(os, "RTLD_NOLOAD", 0) | getattr(os, "RTLD_LAZY", 1))
+            return int(ctypes.cast(lib.mj_step, ctypes.c_void_p).value or 0)
+        except (OSError, AttributeError):
+            continue
+    return 0
+
+
+def c_step(model, data) -> tuple[int, int, int] | None:
+    """(address of MuJoCo's C ``mj_step``, ``model``, ``data``), or None where the library cannot be found.
+
+    The compiled loop (:mod:`vsc_robot.simulate`) calls ``mj_step(m, d)`` through these addresses: the same
+    C function the bindings call, without a Python call per step (~0.1-0.2 us saved). The caller keeps
+    ``model`` and ``data`` alive. MuJoCo's fatal errors (``mju_error``: out of arena memory, which a
+    contact-free arm does not reach) would abort the process there instead of raising; its warnings
+    (unstable state) are recorded in ``data.warning`` as with the bindings.
+    """
+    fn = _c_mj_step()
+    if not fn:
+        return None
+    return fn, int(model._address), int(data._address)
 
 
 def _fullm_takes_data() -> bool:

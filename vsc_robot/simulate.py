@@ -194,6 +194,126 @@ def _command_and_record(k, ws, lay, law_mat, law_kind, h0, nle, g0, qpos, qvel, 
                    _block(ws, lay, WS.law_sig), _block(ws, lay, WS.est_sig), _block(ws, lay, WS.act), ctrl, log, vmax)
 
 
+#: The arrays of one run in the loop's address table (rows of ``tbl[r]``, see :func:`vsc_robot.jit.table_row`),
+#: rebuilt inside :func:`_lockstep` without a copy: one table instead of 15 array arguments per step.
+SLOT = rows("RunSlots", "ws", "lay", "est_mat", "law_mat", "h0", "nle", "g0", "qpos", "qvel", "ctrl", "tau_applied",
+            "ref", "noise", "log", "vmax", "state")
+#: The loop's header (int64): MuJoCo's C ``mj_step`` and the model and data it steps (addresses; 0: the loop
+#: steps the plant from Python), physics steps per control period, control steps of the run.
+HDR = rows("LoopHeader", "mj_step", "model", "data", "n_sub", "n_steps")
+#: A run's state row (int64): active (1/0), the step its check failed (-1: none).
+RUN_STATE = rows("RunState", "active", "failed_at")
+#: What one :func:`_lockstep` call does: the first half step of a run (sensor, estimator, evaluation point of
+#: step k), the second (the law's torque of step k, the log, the actuator), or the second, the plant's control
+#: period and the first half of step k + 1.
+PRE, POST, POST_STEP_PRE = 0, 1, 2
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _vec(row):
+    return numba.carray(jit.f64_pointer(row[jit.ADDR]), (row[jit.D0],))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _mat(row):
+    return numba.carray(jit.f64_pointer(row[jit.ADDR]), (row[jit.D0], row[jit.D1]))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _fmat(row):
+    return numba.farray(jit.f64_pointer(row[jit.ADDR]), (row[jit.D0], row[jit.D1]))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _cube(row):
+    return numba.carray(jit.f64_pointer(row[jit.ADDR]), (row[jit.D0], row[jit.D1], row[jit.D2]))
+
+
+@numba.njit(cache=True, nogil=True)
+def _lockstep(k, mode, tbl, hdr, est_kind, law_kind, reads_true_state):
+    """One call per control step for R runs stepped together (R = 1: a single run); returns the active runs.
+
+    ``tbl`` shape (R, len(SLOT), 4) holds each run's arrays by address (:data:`SLOT`), ``hdr`` the
+    header (:data:`HDR`). Per active run r, ``mode`` POST or POST_STEP_PRE: the law's torque of step k
+    from the nominal terms in its h0, nle, g0 (:func:`_command_and_record`); a run failing its check is
+    deactivated (its state row: active 0, failed_at k) and, in a batch, its velocity zeroed (a passive arm
+    released from rest stays bounded, so it cannot disturb the shared simulator). POST_STEP_PRE then
+    does the control period's ``n_sub`` physics steps (MuJoCo's C ``mj_step`` on the shared model, ctrl
+    held: the zero-order hold) and, unless k was the last step, the first half of step k + 1; PRE does
+    only the first half of step k: sensor, estimator and the law's evaluation point, left in the bus
+    rows q_eval, v_eval (:func:`_sense_and_estimate`). Between two calls the caller refreshes each run's
+    nominal terms at its evaluation point (Pinocchio). The arithmetic per run is the single run's.
+    """
+    R = tbl.shape[0]
+    n_active = 0
+    if mode != PRE:
+        for r in range(R):
+            t = tbl[r]
+            state = numba.carray(jit.i64_pointer(t[SLOT.state, jit.ADDR]), (len(RUN_STATE),))
+            if state[RUN_STATE.active] == 0:
+                continue
+            ws = _mat(t[SLOT.ws])
+            lay = numba.carray(jit.i64_pointer(t[SLOT.lay, jit.ADDR]), (t[SLOT.lay, jit.D0], t[SLOT.lay, jit.D1]))
+            qvel = _vec(t[SLOT.qvel])
+            if _command_and_record(k, ws, lay, _mat(t[SLOT.law_mat]), law_kind, _fmat(t[SLOT.h0]), _vec(t[SLOT.nle]),
+                                   _vec(t[SLOT.g0]), _vec(t[SLOT.qpos]), qvel, _vec(t[SLOT.ctrl]),
+                                   _vec(t[SLOT.tau_applied]), _cube(t[SLOT.ref]), _cube(t[SLOT.log]),
+                                   _vec(t[SLOT.vmax])[0]):
+                n_active += 1
+            else:
+                state[RUN_STATE.active] = 0
+                state[RUN_STATE.failed_at] = k
+                if R > 1:
+                    for i in range(qvel.shape[0]):
+                        qvel[i] = 0.0
+        if n_active == 0 or mode == POST:
+            return n_active
+        for _ in range(hdr[HDR.n_sub]):
+            jit.call_void_pp(hdr[HDR.mj_step], hdr[HDR.model], hdr[HDR.data])
+        k += 1
+        if k >= hdr[HDR.n_steps]:
+            return n_active
+        n_active = 0
+    for r in range(R):
+        t = tbl[r]
+        state = numba.carray(jit.i64_pointer(t[SLOT.state, jit.ADDR]), (len(RUN_STATE),))
+        if state[RUN_STATE.active] == 0:
+            continue
+        n_active += 1
+        ws = _mat(t[SLOT.ws])
+        lay = numba.carray(jit.i64_pointer(t[SLOT.lay, jit.ADDR]), (t[SLOT.lay, jit.D0], t[SLOT.lay, jit.D1]))
+        _sense_and_estimate(k, ws, lay, _mat(t[SLOT.est_mat]), _mat(t[SLOT.law_mat]), est_kind, law_kind,
+                            reads_true_state, _vec(t[SLOT.qpos]), _vec(t[SLOT.qvel]), _cube(t[SLOT.ref]),
+                            _mat(t[SLOT.noise]))
+    return n_active
+
+
+def address_table(runs: list[dict[str, np.ndarray]]) -> np.ndarray:
+    """The loop's table of R runs' arrays (:data:`SLOT` names each run's dict keys), shape (R, len(SLOT), 4).
+
+    Every array must stay alive (and in place) while a kernel uses the table; h0 is Pinocchio's column-major
+    mass matrix, every other array C-contiguous (checked: a wrong layout would be read as garbage).
+    """
+    tbl = np.zeros((len(runs), len(SLOT), jit.TABLE_COLS), dtype=np.int64)
+    for r, arrays in enumerate(runs):
+        for name in SLOT._fields:
+            a = arrays[name]
+            ndim = {"h0": 2, "ws": 2, "lay": 2, "est_mat": 2, "law_mat": 2, "noise": 2, "ref": 3, "log": 3}.get(name, 1)
+            order_ok = a.flags.f_contiguous if name == "h0" else a.flags.c_contiguous
+            want = np.int64 if name in ("lay", "state") else np.float64
+            if a.ndim != ndim or a.dtype != want or not order_ok:
+                raise ValueError(f"loop table: {name} of run {r} is {a.dtype} shape {a.shape} "
+                                 f"(C {a.flags.c_contiguous}, F {a.flags.f_contiguous}); expected {ndim}-d {want.__name__}")
+            tbl[r, getattr(SLOT, name)] = jit.table_row(a)
+    return tbl
+
+
+def loop_header(plant, n_sub: int, n_steps: int) -> np.ndarray:
+    """The loop's header (:data:`HDR`) for ``plant`` (a Plant or BatchPlant); mj_step 0 if not found."""
+    addr = plant.c_step() or (0, 0, 0)
+    return np.array([*addr, n_sub, n_steps], dtype=np.int64)
+
+
 def _compiled(kernel, *args):
     """The compiled entry point of ``kernel`` for these arguments, the part kinds as literals
     (:func:`vsc_robot.jit.compile_for`)."""
@@ -258,16 +378,24 @@ def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, durat
         ek, lk, true_state = est.code, law.code, c.reads_true_state
         est_mat, law_mat = est.mat, law.mat
         all_terms, h0, nle, g0 = c.all_terms, c.h0, c.nle, c.g0
-        pre = _compiled(_sense_and_estimate, 0, ws, lay, est_mat, law_mat, ek, lk, true_state, qpos, qvel, ref, noise)
-        post = _compiled(_command_and_record, 0, ws, lay, law_mat, lk, h0, nle, g0, qpos, qvel, ctrl, tau_applied, ref,
-                         log, vmax)
+        state = np.array([[1, -1]], dtype=np.int64)
+        arrays = [{"ws": ws, "lay": lay, "est_mat": est_mat, "law_mat": law_mat, "h0": h0, "nle": nle, "g0": g0,
+                   "qpos": qpos, "qvel": qvel, "ctrl": ctrl, "tau_applied": tau_applied, "ref": ref, "noise": noise,
+                   "log": log, "vmax": np.array([vmax]), "state": state[0]}]
+        tbl = address_table(arrays)  # ``arrays`` keeps every array the table points to alive until the return
+        hdr = loop_header(plant, n_sub, n_steps)
+        kern = _compiled(_lockstep, 0, PRE, tbl, hdr, ek, lk, true_state)
+        kern(0, PRE, tbl, hdr, ek, lk, true_state)
+        in_c = bool(hdr[HDR.mj_step])
         for k in range(n_steps):
-            pre(k, ws, lay, est_mat, law_mat, ek, lk, true_state, qpos, qvel, ref, noise)
             all_terms(q_eval, v_eval)
-            if not post(k, ws, lay, law_mat, lk, h0, nle, g0, qpos, qvel, ctrl, tau_applied, ref, log, vmax):
+            if not kern(k, POST_STEP_PRE if in_c else POST, tbl, hdr, ek, lk, true_state):
                 raise SimulationDiverged(divergence_reason(k, k * control_dt, log[LOG.qd, k], log[LOG.tau_cmd, k],
                                                            vmax))
-            advance()
+            if not in_c:  # the plant stepped from Python: the same mj_step, one call more per step
+                advance()
+                if k + 1 < n_steps:
+                    kern(k + 1, PRE, tbl, hdr, ek, lk, true_state)
         log[LOG.tau, n_steps - 1] = tau_applied
         info = {"controller": c.label, "estimator": est.kind, "law": law.kind,
                 "reads_true_state": c.reads_true_state, **(info or {})}
@@ -380,43 +508,6 @@ def checked_torque(value, n: int, t: float, what: str = "controller returned a t
     return tau
 
 
-@numba.njit(cache=True, nogil=True)
-def _sense_and_estimate_batch(k, ws, lay, est_mat, law_mat, est_kind, law_kind, reads_true_state, qpos, qvel, ref,
-                              noise, q_eval, v_eval, active):
-    """:func:`_sense_and_estimate` for every active run r (arrays stacked over runs, axis 0); gathers the
-    evaluation points into the forest's stacked q_eval, v_eval, shape (R n,)."""
-    n = qpos.shape[1]
-    for r in range(qpos.shape[0]):
-        if active[r]:
-            _sense_and_estimate(k, ws[r], lay, est_mat[r], law_mat[r], est_kind, law_kind, reads_true_state, qpos[r],
-                                qvel[r], ref[r], noise[r])
-            bus = _block(ws[r], lay, WS.bus)
-            for i in range(n):
-                q_eval[r * n + i] = bus[BUS.q_eval, i]
-                v_eval[r * n + i] = bus[BUS.v_eval, i]
-
-
-@numba.njit(cache=True, nogil=True)
-def _command_and_record_batch(k, ws, lay, law_mat, law_kind, h0, nle, g0, qpos, qvel, ctrl, tau_applied, ref, logs,
-                              vmax, active, failed_at):
-    """:func:`_command_and_record` for every active run, on the diagonal blocks of the forest's H0, C0 v + g0, g0.
-
-    A run that fails its check at step k is deactivated (failed_at[r] = k), its velocity zeroed and
-    its torque held at zero: a passive arm released from rest stays bounded, so it cannot disturb
-    the shared simulator while the other runs go on.
-    """
-    n = qpos.shape[1]
-    for r in range(qpos.shape[0]):
-        if active[r]:
-            a, b = r * n, (r + 1) * n
-            if not _command_and_record(k, ws[r], lay, law_mat[r], law_kind, h0[a:b, a:b], nle[a:b], g0[a:b], qpos[r],
-                                       qvel[r], ctrl[r], tau_applied[r], ref[r], logs[r], vmax[r]):
-                active[r] = False
-                failed_at[r] = k
-                for i in range(n):
-                    qvel[r, i] = 0.0
-
-
 def simulate_batch(plant: BatchPlant, controller: CompositionBatch, *, q0: np.ndarray, qd0: np.ndarray,
                    duration: float, control_dt: float, sensors: list[sensor_mod.Sensor] | None = None,
                    slew_limits: list | None = None,
@@ -462,21 +553,34 @@ def simulate_batch(plant: BatchPlant, controller: CompositionBatch, *, q0: np.nd
     est_mat, law_mat = controller.est_mat, controller.law_mat
     ek, lk, true_state = controller.est_code, controller.law_code, controller.reads_true_state
     qpos, qvel, ctrl, tau_applied = plant.qpos, plant.qvel, plant.ctrl, plant.tau_applied
-    active = controller.active
-    failed_at = np.full(R, -1, dtype=np.int64)
-    q_eval, v_eval = controller.eval_point
-    all_terms, h0, nle, g0 = controller.all_terms, controller.h0, controller.nle, controller.g0
-    advance = plant.stepper(n_sub)
     vmax = np.broadcast_to(np.asarray(max_abs_velocity, float), (R,)).copy()
-    pre = _compiled(_sense_and_estimate_batch, 0, ws, lay, est_mat, law_mat, ek, lk, true_state, qpos, qvel, ref, noise,
-                    q_eval, v_eval, active)
-    post = _compiled(_command_and_record_batch, 0, ws, lay, law_mat, lk, h0, nle, g0, qpos, qvel, ctrl, tau_applied,
-                     ref, logs, vmax, active, failed_at)
+    state = np.zeros((R, len(RUN_STATE)), dtype=np.int64)
+    state[:, RUN_STATE.active] = 1
+    state[:, RUN_STATE.failed_at] = -1
+    comps = controller.compositions
+    arrays = [{"ws": ws[r], "lay": lay, "est_mat": est_mat[r], "law_mat": law_mat[r], "h0": c.h0, "nle": c.nle,
+               "g0": c.g0, "qpos": qpos[r], "qvel": qvel[r], "ctrl": ctrl[r], "tau_applied": tau_applied[r],
+               "ref": ref[r], "noise": noise[r], "log": logs[r], "vmax": vmax[r:r + 1], "state": state[r]}
+              for r, c in enumerate(comps)]
+    tbl = address_table(arrays)  # ``arrays`` keeps every array the table points to alive until the return
+    # Per run its own Pinocchio Data (the composition's), refreshed at its own evaluation point: linear in R.
+    bus_rows = slice(int(lay[WS.bus, LAYOUT.first]), int(lay[WS.bus, LAYOUT.first] + lay[WS.bus, LAYOUT.count]))
+    terms = [(c.all_terms, ws[r, bus_rows][BUS.q_eval], ws[r, bus_rows][BUS.v_eval]) for r, c in enumerate(comps)]
+    hdr = loop_header(plant, n_sub, n_steps)
+    advance = plant.stepper(n_sub)
+    kern = _compiled(_lockstep, 0, PRE, tbl, hdr, ek, lk, true_state)
+    kern(0, PRE, tbl, hdr, ek, lk, true_state)
+    in_c = bool(hdr[HDR.mj_step])
     for k in range(n_steps):
-        pre(k, ws, lay, est_mat, law_mat, ek, lk, true_state, qpos, qvel, ref, noise, q_eval, v_eval, active)
-        all_terms(q_eval, v_eval)
-        post(k, ws, lay, law_mat, lk, h0, nle, g0, qpos, qvel, ctrl, tau_applied, ref, logs, vmax, active, failed_at)
-        advance()
+        for update, q_eval, v_eval in terms:
+            update(q_eval, v_eval)
+        if not kern(k, POST_STEP_PRE if in_c else POST, tbl, hdr, ek, lk, true_state):
+            break  # every run failed its check
+        if not in_c:
+            advance()
+            if k + 1 < n_steps:
+                kern(k + 1, PRE, tbl, hdr, ek, lk, true_state)
+    failed_at = state[:, RUN_STATE.failed_at]
     logs[:, LOG.tau, n_steps - 1] = tau_applied
     warned = plant.simulator_warnings()
     if warned:  # MuJoCo reset its data: no run of this batch can be trusted
