@@ -4,7 +4,9 @@ Usage: python scripts/bench.py [--scenario NAME] [--duration S] [--repeats R] [-
 
 Prints us/step of the closed loop (sensor + controller + actuator + plant + logging) and of a bare
 mj_step on the same model, and their ratio, for:
-  * the thesis scenario (high_gain + oh1994; target <= 3.5x),
+  * the thesis scenario (high_gain + oh1994; target <= 3.5x), and against the single-run floor
+    (scripts/bench_floor.py: MuJoCo's C rollout of the same steps + Pinocchio's nominal terms of one arm
+    per step, measured here; target <= 1.75x),
   * with --pairs, every built-in estimator x law pair (target <= 4x),
   * with --python, a user's controller written in Python (PD + gravity through the protocol), and
     the loop's own overhead on that path (a controller returning a constant torque).
@@ -20,6 +22,7 @@ import time
 
 import numpy as np
 
+import bench_floor  # scripts/bench_floor.py (this script's folder is on sys.path)
 from vsc_robot import scenario
 from vsc_robot.build import build, build_rig, plant_xml
 from vsc_robot.estimators import KINDS as ESTIMATORS
@@ -60,8 +63,28 @@ def main() -> None:
     setup = build(s)
     n_steps = len(setup.controller.ref)
     print(f"scenario {s.name}: {n_steps} control steps, control_dt = {s.control_dt:g} s, best of {args.repeats}")
-    loop, bare = _best_ratio(lambda: simulate_setup(setup), xml, n_steps, args.repeats)
+    traj = simulate_setup(setup)
+    n_sub = int(round(s.control_dt / s.plant.physics_dt))
+    roll_once = bench_floor.rollout_timer(xml, setup.q0, setup.qd0, np.repeat(traj.tau_cmd, n_sub, axis=0))
+    terms_once = bench_floor.terms_timer(setup.controller.nominal.model)
+    loop, bare, roll, terms = [], [], [], []
+    for _ in range(args.repeats):  # interleaved: the loop and its floors see the same machine load
+        t0 = time.perf_counter()
+        simulate_setup(setup)
+        loop.append((time.perf_counter() - t0) / n_steps * 1e6)
+        bare.append(bare_step_cost_us(xml, n_steps=n_steps))
+        roll.append(roll_once() * n_sub)
+        terms.append(terms_once())
+    loop, bare, roll = min(loop), min(bare), min(roll)
+    terms = {key: min(t[key] for t in terms) for key in terms[0]}
     print(_line(f"{s.estimator.kind} + {s.controller.law}", loop, bare, 3.5))
+    floor = roll + terms["floor"]
+    print(f"single-run floor {floor:.2f} us/step = MuJoCo's C rollout of the run's steps {roll:.2f} + Pinocchio's "
+          f"nominal terms {terms['floor']:.2f} (crba + nle + gravity: per-arm calls {terms['per_arm_calls']:.2f}, "
+          f"over a model of 8 arms {terms['forest_8']:.2f} per arm)")
+    print(f"single run / single-run floor = {loop / floor:.2f} x   (target <= 1.75: "
+          f"{'met' if loop / floor <= 1.75 else 'NOT met'}); the loop calls computeAllTerms once per step "
+          f"({terms['all_terms_call']:.2f} us: the same terms in one Python call instead of three)")
     worst = 0.0
     if args.pairs:
         for est, law in itertools.product(ESTIMATORS, LAWS):
