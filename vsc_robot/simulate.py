@@ -288,6 +288,42 @@ def _lockstep(k, mode, tbl, hdr, est_kind, law_kind, reads_true_state):
     return n_active
 
 
+#: The arrays of a protocol (Python) controller's loop, by address (see :data:`SLOT`).
+PSLOT = rows("ProtocolSlots", "qpos", "qvel", "q_meas", "tau_cmd", "tau_applied", "ctrl", "sensor_st", "noise",
+             "history", "act", "log", "sig", "vmax")
+
+
+@numba.njit(cache=True, nogil=True)
+def _protocol_step(k, mode, tbl, hdr):
+    """A protocol controller's loop around its call: one compiled call per step (see :func:`_lockstep`).
+
+    PRE: the sensor's q_meas of step k. POST: the log row of step k with the controller's torque (in
+    ``tau_cmd``) and signals (``sig``), the check and the actuator (:func:`_record`); returns 0 if the check
+    failed (no torque applied, nothing stepped). POST_STEP_PRE then does the control period's physics steps
+    (MuJoCo's C ``mj_step``) and the sensor of step k + 1 (unless k was the last). Returns 1 otherwise.
+    """
+    qpos = _vec(tbl[PSLOT.qpos])
+    q_meas = _vec(tbl[PSLOT.q_meas])
+    noise = _mat(tbl[PSLOT.noise])
+    sensor_st = _mat(tbl[PSLOT.sensor_st])
+    history = _mat(tbl[PSLOT.history])
+    if mode != PRE:
+        sig = _mat(tbl[PSLOT.sig])
+        if not _record(k, qpos, _vec(tbl[PSLOT.qvel]), q_meas, _vec(tbl[PSLOT.tau_cmd]), _vec(tbl[PSLOT.tau_applied]),
+                       sig, sig[:0], sig[:0], _mat(tbl[PSLOT.act]), _vec(tbl[PSLOT.ctrl]), _cube(tbl[PSLOT.log]),
+                       _vec(tbl[PSLOT.vmax])[0]):
+            return 0
+        if mode == POST:
+            return 1
+        for _ in range(hdr[HDR.n_sub]):
+            jit.call_void_pp(hdr[HDR.mj_step], hdr[HDR.model], hdr[HDR.data])
+        k += 1
+        if k >= hdr[HDR.n_steps]:
+            return 1
+    sensor_mod.measure(k, qpos, sensor_st, noise, history, q_meas)
+    return 1
+
+
 def address_table(runs: list[dict[str, np.ndarray]]) -> np.ndarray:
     """The loop's table of R runs' arrays (:data:`SLOT` names each run's dict keys), shape (R, len(SLOT), 4).
 
@@ -365,8 +401,7 @@ def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, durat
     act = actuator_block(n, control_dt, slew_limit)
     vmax = float(max_abs_velocity)
     q_meas = np.zeros(n)
-    measure, sst, noise, hist = sensor_mod.measure, sensor.st, sensor.noise, sensor.history
-    empty = np.zeros((0, n))
+    sst, noise, hist = sensor.st, sensor.noise, sensor.history
     if builtin:
         c = controller
         names = c.signal_names
@@ -404,7 +439,16 @@ def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, durat
     names, signal_info = protocol_signals(controller)
     log = np.empty((len(LOG) + len(names), n_steps, n))
     tau_cmd = np.zeros(n)
-    measure(0, qpos, sst, noise, hist, q_meas)
+    sig = np.zeros((len(names), n))
+    arrays = {"qpos": qpos, "qvel": qvel, "q_meas": q_meas, "tau_cmd": tau_cmd, "tau_applied": tau_applied,
+              "ctrl": ctrl, "sensor_st": sst, "noise": noise, "history": hist, "act": act, "log": log, "sig": sig,
+              "vmax": np.array([vmax])}
+    tbl = np.array([jit.table_row(arrays[name]) for name in PSLOT._fields], dtype=np.int64)  # ``arrays``: alive
+    hdr = loop_header(plant, n_sub, n_steps)
+    kern = _compiled(_protocol_step, 0, PRE, tbl, hdr)
+    in_c = bool(hdr[HDR.mj_step])
+    mode = POST_STEP_PRE if in_c else POST
+    kern(0, PRE, tbl, hdr)
     reset = getattr(controller, "reset", None)
     if callable(reset):
         try:
@@ -413,8 +457,8 @@ def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, durat
             raise ControllerError(f"controller's reset called sys.exit({exc.code!r})") from None
         except Exception as exc:  # noqa: BLE001 - the user's code: one named error, the original chained
             raise ControllerError(f"controller's reset raised {raised(exc)}") from exc
+    shape, f64, ndarray = (n,), np.float64, np.ndarray
     for k in range(n_steps):
-        measure(k, qpos, sst, noise, hist, q_meas)
         t = k * control_dt
         try:
             out = controller(t, q_meas.copy())  # a copy: the controller cannot alter the sensor's output
@@ -422,11 +466,21 @@ def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, durat
             raise ControllerError(f"controller called sys.exit({exc.code!r}) at t = {t:.4f} s") from None
         except Exception as exc:  # noqa: BLE001 - as above; a try costs nothing until it catches
             raise ControllerError(f"controller raised {raised(exc)} at t = {t:.4f} s") from exc
-        tau_cmd[:] = checked_torque(out, n, t)
-        sig = protocol_signal_values(controller, names, n, t) if names else empty
-        if not _record(k, qpos, qvel, q_meas, tau_cmd, tau_applied, sig, empty, empty, act, ctrl, log, vmax):
+        # A float64 array of shape (n,) is copied as it is (its finiteness is checked in the kernel); anything
+        # else goes through the full check, which names what is wrong.
+        if type(out) is ndarray and out.shape == shape and out.dtype == f64:
+            tau_cmd[:] = out
+        else:
+            tau_cmd[:] = checked_torque(out, n, t)
+        if names:
+            sig[:] = protocol_signal_values(controller, names, n, t)
+        if not kern(k, mode, tbl, hdr):
+            checked_torque(out, n, t)  # a non-finite torque is the controller's error, named as such
             raise SimulationDiverged(divergence_reason(k, t, log[LOG.qd, k], log[LOG.tau_cmd, k], vmax))
-        advance()
+        if not in_c:
+            advance()
+            if k + 1 < n_steps:
+                kern(k + 1, PRE, tbl, hdr)
     log[LOG.tau, n_steps - 1] = tau_applied
     label = getattr(controller, "label", None) or f"user controller {_name_of(controller)}"
     info = {"controller": label, "estimator": None, "law": None, "reads_true_state": False, **(info or {})}
