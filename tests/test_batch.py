@@ -1,4 +1,4 @@
-"""Lockstep batches: R runs in one MuJoCo model and one Pinocchio forest give each run exactly
+"""Lockstep batches: R runs in one MuJoCo model, each with its own Pinocchio Data, give each run exactly
 the trajectory it gets alone, fail alone, and are planned sensibly.
 
 The reference is always the single-run path (``simulate_setup`` / ``run``) on the same
@@ -195,3 +195,32 @@ def test_batch_table_key_is_validated():
     with pytest.raises(ScenarioError, match=r"sweep.batch: must be an integer in \[1, 256\]"):
         sweep.parse_sweep_table({"grid": {"plant.payload": [0.0]}, "batch": "eight"})
     assert sweep.parse_sweep_table({"grid": {"plant.payload": [0.0]}, "batch": 3}).batch == 3
+
+
+def test_loop_steps_mujoco_in_c_exactly_as_the_bindings_do(monkeypatch):
+    """The compiled loop calls MuJoCo's C mj_step through its address (vsc_robot.plant.c_step); with the
+    address withheld it steps the plant from Python. Both give the same trajectories bit for bit, for a
+    single run, a batch and a user's Python controller, and the C path is the one taken here."""
+    from vsc_robot import plant as plant_mod
+    from vsc_robot.build import build_rig
+    from vsc_robot.simulate import simulate
+
+    s = _load({"plant.payload": 0.6, "sensor.noise_std": 2e-4, "seed": 2})
+    assert build(s).plant.c_step() is not None  # the address is found: the C path is what runs by default
+    scenarios = [_load(v) for v in VARIANTS[:3]]
+
+    def user_run():
+        rig = build_rig(s)
+        return simulate(rig.plant, lambda t, q: -50.0 * (q - rig.ref[0, 0]), q0=rig.q0, qd0=rig.qd0,
+                        duration=s.sim.duration, control_dt=s.control_dt, sensor=rig.sensor, ref=rig.ref)
+
+    in_c = (simulate_setup(build(s)), simulate_batch_setups(build_batch([build(x) for x in scenarios])), user_run())
+    monkeypatch.setattr(plant_mod.Plant, "c_step", lambda self: None)
+    monkeypatch.setattr(plant_mod.BatchPlant, "c_step", lambda self: None)
+    from_python = (simulate_setup(build(s)), simulate_batch_setups(build_batch([build(x) for x in scenarios])),
+                   user_run())
+    _assert_same(in_c[0], from_python[0])
+    for a, b in zip(in_c[1], from_python[1]):
+        _assert_same(a, b)
+    _assert_same(in_c[2], from_python[2])
+    assert np.abs(in_c[2].q - in_c[2].q[0]).max() > 1e-3  # the arm moved: the steps were taken

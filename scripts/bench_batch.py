@@ -1,0 +1,109 @@
+"""Lockstep batches against the batched floor, at batch sizes 8, 32 and 64, measured in one process.
+
+For each arm (the two-link thesis scenario, the Panda) and each batch size R, R runs of the scenario
+(payloads spread over the nominal range) are built into one lockstep batch (vsc_robot.build.build_batch)
+and run by vsc_robot.simulate.simulate_batch in this process (no pool: the closed loop only). Prints:
+
+* the cost per run-step: batch wall time / (R x control steps), reset and trajectory views included;
+* the batched floor per run-step (scripts/bench_floor.py): one bare ``mj_step`` of the same R-arm model,
+  per arm, + Pinocchio's crba + nle + gravity of one arm; their ratio (target <= 1.5x);
+* the spread of the cost per run-step from R = 8 to 64 (target: within 20 %);
+* the memory the batch's log takes (preallocated, R x rows x steps x n float64: the loop writes each
+  step's row in place instead of appending; this is the memory-for-speed trade).
+
+Loop and floors are interleaved, best of --repeats. Compare the ratios, not the microseconds (shared machine).
+
+    python scripts/bench_batch.py [--duration S] [--repeats R] [--sizes 8 32 64] [--scenarios oh1994_two_link panda]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+import bench_floor  # scripts/bench_floor.py (this script's folder is on sys.path)
+from vsc_robot import scenario
+from vsc_robot.build import build, build_batch
+from vsc_robot.run import simulate_batch_setups
+from vsc_robot.simulate import LOG
+
+
+def setups_for(name: str, n_runs: int, duration: float) -> list:
+    """R built runs of scenario ``name``, true payloads spread over its nominal range."""
+    s = scenario.load(name, {"sim.duration": duration})
+    lo, hi = s.nominal.payload_min, s.nominal.payload_max
+    loads = np.linspace(lo, hi, n_runs) if n_runs > 1 else [s.plant.payload]
+    return [build(scenario.load(name, {"sim.duration": duration, "plant.payload": round(float(p), 9)}))
+            for p in loads]
+
+
+def bench(name: str, sizes: list[int], duration: float, repeats: int) -> list[float]:
+    """Prints one line per batch size; returns the costs per run-step, us."""
+    costs = []
+    one = setups_for(name, 1, duration)[0]
+    terms_once = bench_floor.terms_timer(one.controller.nominal.model)
+    for R in sizes:
+        batch = build_batch(setups_for(name, R, duration))
+        n_steps = len(one.controller.ref)
+        out = simulate_batch_setups(batch)  # compile (or load from numba's cache), first touch of the log
+        if any(not hasattr(o, "t") for o in out):
+            print(f"{name} R={R}: a run diverged ({next(o for o in out if not hasattr(o, 't'))}); figures cover the batch")
+        rows = len(LOG) + len(batch.controller.signal_names)
+        log_mb = R * rows * n_steps * batch.plant.n_joints * 8 / 1e6
+        del out
+        xml = batch.plant.model  # the batch's own compiled model: the floor steps the same R-arm model
+        step_once = _step_timer(xml, R)
+        loop, step, terms = [], [], []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            simulate_batch_setups(batch)
+            loop.append((time.perf_counter() - t0) / (R * n_steps) * 1e6)
+            step.append(step_once())
+            terms.append(terms_once()["floor"])
+        loop_us, floor = min(loop), min(step) + min(terms)
+        costs.append(loop_us)
+        print(f"{name:16s} R={R:3d}: {loop_us:6.2f} us per run-step; floor {floor:5.2f} (batched mj_step "
+              f"{min(step):.2f} + nominal terms {min(terms):.2f} per arm) -> {loop_us / floor:4.2f} x "
+              f"(target <= 1.5: {'met' if loop_us / floor <= 1.5 else 'NOT met'}); log {log_mb:.0f} MB")
+    return costs
+
+
+def _step_timer(model, n_runs: int, n_steps: int = 2000):
+    """A callable timing n_steps bare mj_step of the R-arm ``model`` (an MjModel), us per arm-step."""
+    import mujoco
+
+    d = mujoco.MjData(model)
+    mujoco.mj_forward(model, d)
+
+    def once() -> float:
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            mujoco.mj_step(model, d)
+        return (time.perf_counter() - t0) / (n_steps * n_runs) * 1e6
+    once()
+    return once
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=0.2, help="simulated time per run, s (default 0.2)")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[8, 32, 64])
+    ap.add_argument("--scenarios", nargs="+", default=["oh1994_two_link", "panda"])
+    args = ap.parse_args()
+    t0, load0 = time.perf_counter(), os.getloadavg()[0]
+    for name in args.scenarios:
+        costs = bench(name, args.sizes, args.duration, args.repeats)
+        if len(costs) > 1:
+            spread = max(costs) / min(costs) - 1
+            print(f"{name}: cost per run-step from R={args.sizes[0]} to {args.sizes[-1]}: spread {spread:.0%} "
+                  f"(target within 20 %: {'met' if spread <= 0.2 else 'NOT met'})")
+    print(f"(took {time.perf_counter() - t0:.0f} s; load average {os.getloadavg()[0]:.1f}, at the start {load0:.1f}: "
+          "other processes share these cores, compare ratios from one invocation)")
+
+
+if __name__ == "__main__":
+    main()
