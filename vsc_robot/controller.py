@@ -198,12 +198,11 @@ class Composition:
 class CompositionBatch:
     """R compositions of the same estimator and law kinds stepped in lockstep (a sweep's batch).
 
-    Each run keeps its own parameters, state, path table and Pinocchio ``Data`` (its Composition's); per
-    step the loop (:func:`vsc_robot.simulate.simulate_batch`) refreshes each run's nominal terms with its
-    own Pinocchio call (per-arm terms: the cost is linear in R, where one model of R arms grew
-    superlinearly on the Panda) and makes one kernel call for all runs, MuJoCo's step included. The
-    arithmetic per run is the single composition's, so each run's torques are bit for bit those it
-    would get alone (tested).
+    Each run keeps its own parameters, state and path table (its Composition's); per step the loop
+    (:func:`vsc_robot.simulate.simulate_batch`) refreshes the runs' nominal terms (:class:`NominalTerms`:
+    one Pinocchio call per group of at most :data:`ARMS_PER_MODEL` arms, so the cost stays linear in R)
+    and makes one kernel call for all runs, MuJoCo's step included. The arithmetic per run is the single
+    composition's, so each run's torques are bit for bit those it would get alone (tested).
 
     Args:
         compositions: The runs' controllers (same n, control period, path-table length and part kinds).
@@ -227,6 +226,7 @@ class CompositionBatch:
         self.signal_info = c0.signal_info
         self.est_mat = np.stack([c.estimator.mat for c in compositions])
         self.law_mat = np.stack([c.law.mat for c in compositions])
+        self.nominal_terms = NominalTerms(compositions)
         self.reset()
 
     def reset(self) -> None:
@@ -236,3 +236,47 @@ class CompositionBatch:
         self.est_mat[:] = np.stack([c.estimator.mat for c in self.compositions])
         self.law_mat[:] = np.stack([c.law.mat for c in self.compositions])
 
+
+
+#: Arms per Pinocchio model in a batch: one ``computeAllTerms`` call serves a group of this many arms (the
+#: binding's ~0.3 us per call shared), and the groups keep the cost linear in the batch size (one model of all
+#: R arms grows superlinearly: its dense (R n)^2 matrices; Panda, us per arm-step, one call per step, measured
+#: on 2 cores: 3.2 at 8 arms, 3.4 at 32, 7.2 at 64; per arm 3.2; 2-link: 0.88 at 8 arms, 1.16 per arm).
+ARMS_PER_MODEL = 8
+
+
+class NominalTerms:
+    """The nominal terms of a batch's runs: H0, C0 v + g0 and g0 at each run's evaluation point.
+
+    Runs are taken in groups of at most :data:`ARMS_PER_MODEL`; a group of several shares one Pinocchio model
+    of its arms side by side (:func:`vsc_robot.nominal.forest_all_terms_views`: block r of its joint-space
+    terms is arm r's, bit for bit), a group of one uses its composition's own views. Per step the loop
+    writes each run's evaluation point into ``q_eval[r]``, ``v_eval[r]``, then calls every ``update(q, v)``
+    of :attr:`calls`, which refreshes ``h0[r]`` (a column-major block, upper triangle valid), ``nle[r]``
+    and ``g0[r]``; nothing is allocated per step.
+
+    Args:
+        compositions: The batch's runs (same joint count and gravity).
+    """
+
+    def __init__(self, compositions: list[Composition]):
+        from vsc_robot.nominal import forest_all_terms_views
+
+        n = compositions[0].n_joints
+        self.h0, self.nle, self.g0, self.q_eval, self.v_eval, self.calls = [], [], [], [], [], []
+        for lo in range(0, len(compositions), ARMS_PER_MODEL):
+            group = compositions[lo:lo + ARMS_PER_MODEL]
+            if len(group) == 1:
+                c = group[0]
+                update, h0, nle, g0 = c.all_terms, c.h0, c.nle, c.g0
+            else:
+                update, h0, nle, g0 = forest_all_terms_views([c.nominal for c in group])
+            q_stack, v_stack = np.zeros(n * len(group)), np.zeros(n * len(group))
+            self.calls.append((update, q_stack, v_stack))
+            for j in range(len(group)):
+                a, b = j * n, (j + 1) * n
+                self.h0.append(h0[a:b, a:b])
+                self.nle.append(nle[a:b])
+                self.g0.append(g0[a:b])
+                self.q_eval.append(q_stack[a:b])
+                self.v_eval.append(v_stack[a:b])

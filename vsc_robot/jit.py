@@ -110,20 +110,24 @@ def compile_for(kernel, *args):
 # measured); the loop passes one table of addresses and shapes instead and the kernel rebuilds its arrays from it
 # (numba.carray / numba.farray: no copy, no allocation). The caller keeps the arrays alive while the kernel runs.
 
-#: Columns of an address table row: the array's address, then its shape (unused trailing dimensions are 1).
-ADDR, D0, D1, D2 = 0, 1, 2, 3
-TABLE_COLS = 4
+#: Columns of an address table row: the array's address, its shape (unused trailing dimensions are 1), and for
+#: a column-major matrix its leading dimension (elements between two columns: a block of a larger matrix).
+ADDR, D0, D1, D2, LD = 0, 1, 2, 3, 4
+TABLE_COLS = 5
 
 
 def table_row(a) -> list[int]:
-    """[address, d0, d1, d2] of a contiguous float64 or int64 array of at most 3 dimensions (checked)."""
+    """[address, d0, d1, d2, ld] of a float64 or int64 array of at most 3 dimensions (checked): C-contiguous, or
+    a column-major matrix whose columns are contiguous (ld = its column stride in elements; d0 for the others)."""
     import numpy as np
 
-    if a.dtype not in (np.float64, np.int64) or a.ndim > 3 or not (a.flags.c_contiguous or a.flags.f_contiguous):
+    blockwise = a.ndim == 2 and a.strides[0] == a.itemsize and a.strides[1] >= a.shape[0] * a.itemsize
+    if a.dtype not in (np.float64, np.int64) or a.ndim > 3 or not (a.flags.c_contiguous or blockwise):
         raise ValueError(f"address table: expected a contiguous float64/int64 array of <= 3 dimensions, got "
-                         f"{a.dtype} shape {a.shape}")
+                         f"{a.dtype} shape {a.shape} strides {a.strides}")
     shape = list(a.shape) + [1] * (3 - a.ndim)
-    return [int(a.ctypes.data), *shape]
+    ld = a.strides[1] // a.itemsize if blockwise else (a.shape[0] if a.ndim else 1)
+    return [int(a.ctypes.data), *shape, int(ld)]
 
 
 def _make_ptr_intrinsic(dtype):

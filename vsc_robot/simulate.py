@@ -197,7 +197,7 @@ def _command_and_record(k, ws, lay, law_mat, law_kind, h0, nle, g0, qpos, qvel, 
 #: The arrays of one run in the loop's address table (rows of ``tbl[r]``, see :func:`vsc_robot.jit.table_row`),
 #: rebuilt inside :func:`_lockstep` without a copy: one table instead of 15 array arguments per step.
 SLOT = rows("RunSlots", "ws", "lay", "est_mat", "law_mat", "h0", "nle", "g0", "qpos", "qvel", "ctrl", "tau_applied",
-            "ref", "noise", "log", "vmax", "state")
+            "ref", "noise", "log", "vmax", "state", "q_eval", "v_eval")
 #: The loop's header (int64): MuJoCo's C ``mj_step`` and the model and data it steps (addresses; 0: the loop
 #: steps the plant from Python), physics steps per control period, control steps of the run.
 HDR = rows("LoopHeader", "mj_step", "model", "data", "n_sub", "n_steps")
@@ -221,7 +221,9 @@ def _mat(row):
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def _fmat(row):
-    return numba.farray(jit.f64_pointer(row[jit.ADDR]), (row[jit.D0], row[jit.D1]))
+    """A column-major (d0, d1) matrix whose columns are ld apart: Pinocchio's mass matrix, or its block r of a
+    model of several arms (the block's rows of a (ld, d1) column-major view starting at the block)."""
+    return numba.farray(jit.f64_pointer(row[jit.ADDR]), (row[jit.LD], row[jit.D1]))[:row[jit.D0], :]
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -241,8 +243,9 @@ def _lockstep(k, mode, tbl, hdr, est_kind, law_kind, reads_true_state):
     does the control period's ``n_sub`` physics steps (MuJoCo's C ``mj_step`` on the shared model, ctrl
     held: the zero-order hold) and, unless k was the last step, the first half of step k + 1; PRE does
     only the first half of step k: sensor, estimator and the law's evaluation point, left in the bus
-    rows q_eval, v_eval (:func:`_sense_and_estimate`). Between two calls the caller refreshes each run's
-    nominal terms at its evaluation point (Pinocchio). The arithmetic per run is the single run's.
+    rows q_eval, v_eval (:func:`_sense_and_estimate`) and copied to the run's q_eval, v_eval slots (the input
+    of its nominal model: its own, or its block of a model of several arms). Between two calls the caller
+    refreshes each run's nominal terms there (Pinocchio). The arithmetic per run is the single run's.
     """
     R = tbl.shape[0]
     n_active = 0
@@ -285,6 +288,12 @@ def _lockstep(k, mode, tbl, hdr, est_kind, law_kind, reads_true_state):
         _sense_and_estimate(k, ws, lay, _mat(t[SLOT.est_mat]), _mat(t[SLOT.law_mat]), est_kind, law_kind,
                             reads_true_state, _vec(t[SLOT.qpos]), _vec(t[SLOT.qvel]), _cube(t[SLOT.ref]),
                             _mat(t[SLOT.noise]))
+        bus = _block(ws, lay, WS.bus)
+        q_eval = _vec(t[SLOT.q_eval])
+        v_eval = _vec(t[SLOT.v_eval])
+        for i in range(q_eval.shape[0]):
+            q_eval[i] = bus[BUS.q_eval, i]
+            v_eval[i] = bus[BUS.v_eval, i]
     return n_active
 
 
@@ -328,14 +337,15 @@ def address_table(runs: list[dict[str, np.ndarray]]) -> np.ndarray:
     """The loop's table of R runs' arrays (:data:`SLOT` names each run's dict keys), shape (R, len(SLOT), 4).
 
     Every array must stay alive (and in place) while a kernel uses the table; h0 is Pinocchio's column-major
-    mass matrix, every other array C-contiguous (checked: a wrong layout would be read as garbage).
+    mass matrix (or a diagonal block of one), every other array C-contiguous (checked: a wrong layout would be
+    read as garbage).
     """
     tbl = np.zeros((len(runs), len(SLOT), jit.TABLE_COLS), dtype=np.int64)
     for r, arrays in enumerate(runs):
         for name in SLOT._fields:
             a = arrays[name]
             ndim = {"h0": 2, "ws": 2, "lay": 2, "est_mat": 2, "law_mat": 2, "noise": 2, "ref": 3, "log": 3}.get(name, 1)
-            order_ok = a.flags.f_contiguous if name == "h0" else a.flags.c_contiguous
+            order_ok = (a.strides[0] == a.itemsize) if name == "h0" else a.flags.c_contiguous
             want = np.int64 if name in ("lay", "state") else np.float64
             if a.ndim != ndim or a.dtype != want or not order_ok:
                 raise ValueError(f"loop table: {name} of run {r} is {a.dtype} shape {a.shape} "
@@ -416,7 +426,7 @@ def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, durat
         state = np.array([[1, -1]], dtype=np.int64)
         arrays = [{"ws": ws, "lay": lay, "est_mat": est_mat, "law_mat": law_mat, "h0": h0, "nle": nle, "g0": g0,
                    "qpos": qpos, "qvel": qvel, "ctrl": ctrl, "tau_applied": tau_applied, "ref": ref, "noise": noise,
-                   "log": log, "vmax": np.array([vmax]), "state": state[0]}]
+                   "log": log, "vmax": np.array([vmax]), "state": state[0], "q_eval": q_eval, "v_eval": v_eval}]
         tbl = address_table(arrays)  # ``arrays`` keeps every array the table points to alive until the return
         hdr = loop_header(plant, n_sub, n_steps)
         kern = _compiled(_lockstep, 0, PRE, tbl, hdr, ek, lk, true_state)
@@ -612,22 +622,21 @@ def simulate_batch(plant: BatchPlant, controller: CompositionBatch, *, q0: np.nd
     state[:, RUN_STATE.active] = 1
     state[:, RUN_STATE.failed_at] = -1
     comps = controller.compositions
-    arrays = [{"ws": ws[r], "lay": lay, "est_mat": est_mat[r], "law_mat": law_mat[r], "h0": c.h0, "nle": c.nle,
-               "g0": c.g0, "qpos": qpos[r], "qvel": qvel[r], "ctrl": ctrl[r], "tau_applied": tau_applied[r],
-               "ref": ref[r], "noise": noise[r], "log": logs[r], "vmax": vmax[r:r + 1], "state": state[r]}
-              for r, c in enumerate(comps)]
+    nominal = controller.nominal_terms  # per run (h0, nle, g0, q_eval, v_eval) and the Pinocchio calls
+    arrays = [{"ws": ws[r], "lay": lay, "est_mat": est_mat[r], "law_mat": law_mat[r], "h0": nominal.h0[r],
+               "nle": nominal.nle[r], "g0": nominal.g0[r], "qpos": qpos[r], "qvel": qvel[r], "ctrl": ctrl[r],
+               "tau_applied": tau_applied[r], "ref": ref[r], "noise": noise[r], "log": logs[r], "vmax": vmax[r:r + 1],
+               "state": state[r], "q_eval": nominal.q_eval[r], "v_eval": nominal.v_eval[r]} for r in range(R)]
     tbl = address_table(arrays)  # ``arrays`` keeps every array the table points to alive until the return
-    # Per run its own Pinocchio Data (the composition's), refreshed at its own evaluation point: linear in R.
-    bus_rows = slice(int(lay[WS.bus, LAYOUT.first]), int(lay[WS.bus, LAYOUT.first] + lay[WS.bus, LAYOUT.count]))
-    terms = [(c.all_terms, ws[r, bus_rows][BUS.q_eval], ws[r, bus_rows][BUS.v_eval]) for r, c in enumerate(comps)]
+    terms = nominal.calls
     hdr = loop_header(plant, n_sub, n_steps)
     advance = plant.stepper(n_sub)
     kern = _compiled(_lockstep, 0, PRE, tbl, hdr, ek, lk, true_state)
     kern(0, PRE, tbl, hdr, ek, lk, true_state)
     in_c = bool(hdr[HDR.mj_step])
     for k in range(n_steps):
-        for update, q_eval, v_eval in terms:
-            update(q_eval, v_eval)
+        for update, q_stack, v_stack in terms:
+            update(q_stack, v_stack)
         if not kern(k, POST_STEP_PRE if in_c else POST, tbl, hdr, ek, lk, true_state):
             break  # every run failed its check
         if not in_c:

@@ -1,0 +1,81 @@
+"""Per-run overhead outside the closed loop, as a fraction of the loop time, on a 5 s thesis run in a sweep.
+
+A sweep's worker runs a lockstep batch (here 8 runs of the thesis scenario, payloads over the nominal
+range), then writes each run's directory (vsc_robot.run.write_run): metrics, trajectory.npz, the manifest
+(size and SHA-256 of every file, checked when a run is read back) and the atomic publication. Prints the
+loop time per run (batch wall time / 8) and each part of the per-run overhead, best of --repeats, and
+their sum as a fraction of the loop (target <= 10 %). Without a recording (a sweep's default).
+
+    python scripts/bench_overhead.py [--duration 5] [--repeats 3] [--batch 8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vsc_robot import metrics as metrics_mod
+from vsc_robot import outputs, scenario
+from vsc_robot.build import build, build_batch
+from vsc_robot.run import simulate_batch_setups, write_run
+
+
+def _timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--scenario", default="oh1994_two_link")
+    args = ap.parse_args()
+    load0 = os.getloadavg()[0]
+    over = {"sim.duration": args.duration, "sim.window": [min(1.0, args.duration / 2), args.duration]}
+    s = scenario.load(args.scenario, over)
+    loads = np.linspace(s.nominal.payload_min, s.nominal.payload_max, args.batch)
+    setups = [build(scenario.load(args.scenario, {**over, "plant.payload": round(float(p), 9)})) for p in loads]
+    batch = build_batch(setups)
+    simulate_batch_setups(batch)  # compile or load the kernels
+    best: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for i in range(args.repeats):
+            t0 = time.perf_counter()
+            outs = simulate_batch_setups(batch)
+            loop = (time.perf_counter() - t0) / args.batch
+            traj, st = outs[0], setups[0]
+            parts = {
+                "metrics": _timed(lambda: metrics_mod.compute(traj, st.scenario)),
+                "trajectory write": _timed(lambda: traj.save(tmp / f"t{i}.npz")),
+            }
+            run_dir = tmp / f"m{i}"
+            run_dir.mkdir()
+            traj.save(run_dir / "trajectory.npz")
+            parts["manifest (hashing)"] = _timed(lambda: outputs.write_manifest(run_dir))
+            parts["write_run (all of it)"] = _timed(lambda: write_run(st, traj, tmp / "runs", f"r{i}", False, 0.0))
+            for key, value in {"loop": loop, **parts}.items():
+                best[key] = min(best.get(key, np.inf), value)
+        size = (tmp / "t0.npz").stat().st_size
+    loop = best.pop("loop")
+    total = best["write_run (all of it)"]
+    print(f"{args.scenario}, T = {args.duration:g} s ({len(batch.setups[0].controller.ref)} steps), lockstep batch of "
+          f"{args.batch}: loop {loop * 1e3:.1f} ms per run (best of {args.repeats})")
+    for key, value in best.items():
+        print(f"  {key:24s} {value * 1e3:6.1f} ms  = {value / loop:6.1%} of the loop")
+    print(f"per-run overhead / loop = {total / loop:.1%}   (target <= 10 %: {'met' if total / loop <= 0.10 else 'NOT met'}); "
+          f"trajectory.npz {size / 1e6:.1f} MB (uncompressed: compression would save ~20 % of the bytes for ~20x "
+          "the write time; the memory-for-speed trade)")
+    print(f"(load average {os.getloadavg()[0]:.1f}, at the start {load0:.1f})")
+
+
+if __name__ == "__main__":
+    main()
