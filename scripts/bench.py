@@ -75,6 +75,7 @@ def main() -> None:
         bare.append(bare_step_cost_us(xml, n_steps=n_steps))
         roll.append(roll_once() * n_sub)
         terms.append(terms_once())
+    per_repeat = sorted(lp / (r + t["floor"]) for lp, r, t in zip(loop, roll, terms))
     loop, bare, roll = min(loop), min(bare), min(roll)
     terms = {key: min(t[key] for t in terms) for key in terms[0]}
     print(_line(f"{s.estimator.kind} + {s.controller.law}", loop, bare, 3.5))
@@ -85,6 +86,8 @@ def main() -> None:
     print(f"single run / single-run floor = {loop / floor:.2f} x   (target <= 1.75: "
           f"{'met' if loop / floor <= 1.75 else 'NOT met'}); the loop calls computeAllTerms once per step "
           f"({terms['all_terms_call']:.2f} us: the same terms in one Python call instead of three)")
+    print(f"    the same ratio within each repetition: median {per_repeat[len(per_repeat) // 2]:.2f} x, "
+          f"range {per_repeat[0]:.2f}-{per_repeat[-1]:.2f} x (load changes between repetitions move the best-of ratio)")
     worst = 0.0
     if args.pairs:
         for est, law in itertools.product(ESTIMATORS, LAWS):
@@ -116,12 +119,27 @@ def main() -> None:
                             sensor=rig.sensor, ref=rig.ref)
 
         pd = PositionPD()
-        loop_pd, bare = _best_ratio(lambda: run(pd), xml, n_steps, args.repeats)
-        loop_0, bare0 = _best_ratio(lambda: run(lambda t, q: constant), xml, n_steps, args.repeats)
+        zero_run = run(lambda t, q: constant)
+        roll0 = bench_floor.rollout_timer(xml, rig.q0, rig.qd0, np.repeat(zero_run.tau_cmd, n_sub, axis=0))
+        loop_pd, loop_0, mj = [], [], []
+        for _ in range(args.repeats):  # interleaved, as above
+            t0 = time.perf_counter()
+            run(pd)
+            loop_pd.append((time.perf_counter() - t0) / n_steps * 1e6)
+            t0 = time.perf_counter()
+            run(lambda t, q: constant)
+            loop_0.append((time.perf_counter() - t0) / n_steps * 1e6)
+            mj.append(roll0() * n_sub)
+        loop_pd, loop_0, mj = min(loop_pd), min(loop_0), min(mj)
         print(_line("user Python controller (PD + gravity)", loop_pd, bare, None))
-        print(_line("loop overhead (constant-torque function)", loop_0, bare0, None))
-        print(f"of the Python controller's {loop_pd:.1f} us/step, {loop_0 - bare0:.1f} us are the loop's own overhead "
-              f"(sensor, checks, logging, actuator), {bare0:.1f} us MuJoCo and {loop_pd - loop_0:.1f} us the controller")
+        print(_line("loop overhead (constant-torque function)", loop_0, bare, None))
+        overhead = loop_0 - mj
+        print(f"of the Python controller's {loop_pd:.1f} us/step, {overhead:.2f} us are the loop's own overhead "
+              f"(sensor, checks, logging, actuator, the call itself; target <= 2: {'met' if overhead <= 2 else 'NOT met'}), "
+              f"{mj:.1f} us MuJoCo (its C rollout of the same steps) and {loop_pd - loop_0:.1f} us the controller")
+        print("memory for speed: the log is preallocated for the whole run (rows x steps x n float64, "
+              f"{5 * n_steps * rig.plant.n_joints * 8 / 1e6:.1f} MB here) and written in place each step; "
+              "the trajectory keeps its rows as views (no copy)")
 
 
 if __name__ == "__main__":
