@@ -224,3 +224,26 @@ def test_loop_steps_mujoco_in_c_exactly_as_the_bindings_do(monkeypatch):
         _assert_same(a, b)
     _assert_same(in_c[2], from_python[2])
     assert np.abs(in_c[2].q - in_c[2].q[0]).max() > 1e-3  # the arm moved: the steps were taken
+
+
+def test_batch_larger_than_one_pinocchio_group_equals_single_runs():
+    """Nine runs: a Pinocchio model of 8 arms and one arm alone (controller.ARMS_PER_MODEL); every run's
+    trajectory is still the one it gets alone, bit for bit."""
+    from vsc_robot.controller import ARMS_PER_MODEL
+
+    loads = [0.15 * i for i in range(ARMS_PER_MODEL + 1)]
+    scenarios = [_load({"plant.payload": p, "sim.duration": 0.05, "sim.window": [0.0, 0.05]}) for p in loads]
+    batch = build_batch([build(s) for s in scenarios])
+    assert [len(q) for _, q, _ in batch.controller.nominal_terms.calls] == [2 * ARMS_PER_MODEL, 2]
+    for got, s in zip(simulate_batch_setups(batch), scenarios):
+        _assert_same(got, simulate_setup(build(s)))
+
+
+def test_loop_table_refuses_an_array_it_would_misread():
+    from vsc_robot import jit
+
+    with pytest.raises(ValueError, match="address table"):
+        jit.table_row(np.zeros((4, 3))[:, ::2])  # strided rows
+    with pytest.raises(ValueError, match="address table"):
+        jit.table_row(np.zeros(3, dtype=np.float32))
+    assert jit.table_row(np.asfortranarray(np.zeros((6, 6)))[1:3, 1:3])[jit.LD] == 6  # a block of a column-major matrix
