@@ -99,6 +99,23 @@ class NominalModel:
     def all_terms_views(self):
         """The hot-loop form: one Pinocchio pass filling H0, C0 qd + g0 and g0 in place.
 
+        What the laws ask for per step, all at their evaluation point p:
+
+        ===================  ======================================================================
+        ``oh1994``           H0 (its Cholesky factor: F01, F02; tau = H0 w + g0), C0 v + g0, g0
+        ``pd_gravity``       g0 (the torque); H0, C0 v + g0 (the estimators' model input)
+        ``computed_torque``  H0, C0 v + g0 (the torque and the model input)
+        ``robust_torque``    H0, C0 v + g0 (at q_p, qd_r; the torque and the model input)
+        ``super_twisting``   H0, C0 v + g0
+        ===================  ======================================================================
+
+        Pinocchio's cheapest algorithms for them are ``crba`` + ``nonLinearEffects``
+        + ``computeGeneralizedGravity``, but that is three Python calls: measured in the thesis run (one
+        process, interleaved, 2 cores), the single run costs 7-13 % more per step with them than with one
+        ``computeAllTerms`` (which also computes Jacobians and energies, in C++), and their H0 and g0
+        differ from computeAllTerms' in the last bits, which would move every stored result. A batch uses
+        the same call (its results must be the single run's bit for bit), once per group of arms.
+
         Returns:
             ``(update, h0, nle, g0)``: calling ``update(q, qd)`` (``computeAllTerms``) refreshes the
             three arrays, which are views into a Data workspace of their own (so the other methods
