@@ -8,9 +8,18 @@ Like dm_control's ``Environment.step``, the loop only orchestrates. Per control 
     plant    : n_substeps physics steps with ctrl held (zero-order hold)
 
 and copies state and signals into preallocated arrays. Nothing logged feeds back into the
-simulation. The built-in composition's kernels are called directly (no Python between them but the
-Pinocchio call); any other controller follows the protocol of :mod:`vsc_robot.controller` and its
-returned torque is what the plant gets.
+simulation. The built-in composition runs as one compiled call per step (:func:`_lockstep`: the law's
+torque, the log row, the actuator, the plant's physics steps and the next step's sensor, estimator and
+evaluation point) and one Pinocchio call for the nominal terms between two such calls; any other
+controller follows the protocol of :mod:`vsc_robot.controller`, its returned torque is what the plant
+gets, and the rest of its step is one compiled call too (:func:`_protocol_step`).
+
+The compiled calls take their arrays as one table of addresses (:func:`address_table`; numba's
+unboxing costs ~0.05 us per array argument) and step the plant with MuJoCo's C ``mj_step`` through its
+address (:func:`vsc_robot.plant.c_step`), the same function the bindings call; where its address cannot
+be found the plant is stepped from Python instead (same trajectories, tested). The log is preallocated for
+the whole run, (rows, steps, n) float64, and written in place: memory for speed (and the trajectory keeps
+its rows as views).
 
 The plant's true velocity goes to a controller only when its estimator is ``true_velocity``
 (``Composition.reads_true_state``): the ideal sensor, not a realizable controller (and not an upper
