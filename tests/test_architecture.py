@@ -161,7 +161,8 @@ def _fake_part(**overrides):
         pass
 
     mod = types.SimpleNamespace(__name__="fake_estimator", ROWS=rows("FakeRows", "a", "b", "c"), SIGNALS=("a", "b"),
-                                prepare=lambda p, n, h: None, reset=lambda *a: None, update=numba.njit(update))
+                                prepare=lambda p, n, h: None, reset=lambda *a: None, update=numba.njit(update),
+                                from_config=lambda config, s, nominal, path, rules: None, lag=lambda s: 0.0)
     for k, v in overrides.items():
         setattr(mod, k, v)
     return mod
@@ -182,6 +183,8 @@ def test_every_shipped_part_keeps_the_loops_contracts():
     ({"ROWS": None}, r"no ROWS row declaration"),
     ({"reset": None}, r"no reset\(\) function"),
     ({"update": lambda k, st, mat, q_meas, e1_hat, e2_hat: None}, r"update\(.*\) must take"),
+    ({"lag": None}, r"no lag \(the part must state lag\(s\)"),
+    ({"from_config": None}, r"no from_config \(the part must state from_config\(config, s, nominal, path, rules\)"),
 ])
 def test_a_part_that_breaks_a_contract_is_named_at_registration(broken, message):
     from vsc_robot import parts
@@ -199,3 +202,98 @@ def test_the_fast_tiers_measured_slow_list_names_real_tests():
     for f in (PKG.parent / "tests").glob("test_*.py"):
         defined |= {n.name for n in ast.walk(ast.parse(f.read_text())) if isinstance(n, ast.FunctionDef)}
     assert conftest.SLOW_MEASURED - defined == set()
+
+
+# --------------------------------------------------------------------------- no kind names outside the parts
+
+PART_FOLDERS = ("estimators", "laws", "paths")
+
+
+def kind_branches(source: str, kinds: frozenset) -> list[tuple[int, str]]:
+    """(line, kind) of every place the source branches on a part kind by its name.
+
+    The rule: a comparison (``==``, ``!=``, ``in``, ``not in``, chained or not) with a string literal that
+    is a registered kind name on either side, or inside a literal tuple/list/set on either side; a
+    ``match`` case on such a literal; and a dict literal keyed by two or more kind names that is looked
+    up at once (``{...}[kind]``, ``{...}.get(kind)``: a dispatch table). A kind name elsewhere (a label,
+    a default value, a message) is not a branch.
+    """
+    def names(node) -> list[str]:
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value in kinds:
+            return [node.value]
+        if isinstance(node, (ast.Tuple, ast.List, ast.Set)):
+            return [n for elt in node.elts for n in names(elt)]
+        return []
+
+    def dispatch_table(node) -> list[str]:
+        if isinstance(node, ast.Dict):
+            keys = [k.value for k in node.keys if isinstance(k, ast.Constant) and k.value in kinds]
+            return keys if len(keys) >= 2 else []
+        return []
+
+    hits = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Compare):
+            for side in (node.left, *node.comparators):
+                hits += [(node.lineno, n) for n in names(side)]
+        elif isinstance(node, ast.match_case):
+            for sub in ast.walk(node.pattern):
+                if isinstance(sub, ast.MatchValue):
+                    hits += [(node.pattern.lineno, n) for n in names(sub.value)]
+        elif isinstance(node, ast.Subscript):
+            hits += [(node.lineno, n) for n in dispatch_table(node.value)]
+        elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "get"):
+            hits += [(node.lineno, n) for n in dispatch_table(node.func.value)]
+    return hits
+
+
+def _registered_kinds() -> frozenset:
+    from vsc_robot import registry
+
+    return frozenset(registry.ESTIMATOR_KINDS + registry.LAW_KINDS + registry.PATH_KINDS)
+
+
+def test_no_module_outside_the_part_folders_branches_on_a_kind_name():
+    # A part module is the one home of everything about its kind: every other module asks the part (its
+    # properties: lag, peaking_time, accel_authority, error_time_constant, SLIDING, HAS_DESIGN, ...).
+    kinds = _registered_kinds()
+    found = []
+    for f in sorted(PKG.rglob("*.py")):
+        rel = f.relative_to(PKG)
+        if rel.parts[0] in PART_FOLDERS:
+            continue
+        found += [f"{rel}:{line}: {kind!r}" for line, kind in kind_branches(f.read_text(), kinds)]
+    assert not found, "modules that branch on a part kind by name (ask the part instead):\n" + "\n".join(found)
+
+
+@pytest.mark.parametrize("planted", [
+    'if s.estimator.kind == "levant":\n    pass\n',
+    'x = "robust_torque" != law\n',
+    'ok = kind in ("high_gain", "ehgo")\n',
+    'ok = kind not in ["cosine"]\n',
+    'x = {"eso": 1, "kalman": 2}.get(kind)\n',
+    'x = {"oh1994": 1, "pd_gravity": 2}[law]\n',
+    'match kind:\n    case "spline":\n        pass\n',
+])
+def test_the_kind_name_rule_finds_a_planted_branch(planted):
+    assert kind_branches(planted, _registered_kinds())
+
+
+def test_the_kind_name_rule_leaves_labels_and_messages_alone():
+    ok = ('LABELS = {"oh1994": {"controller.law": "oh1994"}}\nlaw = "oh1994"\n'
+          'raise ValueError("kind must be \'levant\'")\nif kind == other:\n    pass\nx = kind in KINDS\n')
+    assert kind_branches(ok, _registered_kinds()) == []
+
+
+def test_a_law_that_does_not_state_a_property_is_named_at_registration():
+    import types
+
+    from vsc_robot import laws, parts
+
+    real = laws.MODULES["pd_gravity"]
+    fake = types.SimpleNamespace(**{k: getattr(real, k) for k in dir(real) if not k.startswith("__")})
+    fake.__name__ = "fake_law"
+    parts.check_registry("law", {"fake": fake})  # a copy of a shipped law is a valid law
+    del fake.SLIDING
+    with pytest.raises(parts.PartContractError, match=r"law 'fake' \(fake_law\): no SLIDING \(the part must state"):
+        parts.check_registry("law", {"fake": fake})

@@ -77,7 +77,7 @@ def test_the_frozen_parameters_ignore_the_judged_conditions_the_kalman_filters_R
                                   (("clean", {}),), spec.tuning)
     frozen = {(e, law): benchmark.frozen_parameters(raw, few, e, law) for e in few.estimators for law in few.laws}
     # The rule, applied independently: R is the tuning condition's sensor's (clean: 0), sigma_a = A_i.
-    assert frozen["kalman", "oh1994"]["estimator.kalman_meas_var"] == 0.0
+    assert frozen["kalman", "oh1994"]["estimator.kalman.meas_var"] == 0.0
     judged = (("noise", {"sensor.noise_std": 1e-4}), ("quant", {"sensor.quantization": 1e-4}),
               ("payload_0", {"plant.payload": 0.0}), ("delay", {"sensor.delay": 2e-3}),
               ("lag", {"actuator.time_constant": 5e-3}), ("khz", {"controller.control_dt": 1e-3}))
@@ -96,22 +96,22 @@ def test_the_frozen_parameters_ignore_the_judged_conditions_the_kalman_filters_R
         from vsc_robot.paths import from_spec
 
         path = from_spec(s.path)
-        _, design = build.law_params(s, nom, path)
-        assert build.estimator_params(s, nom, path, design).meas_var == 0.0
+        lparams, _ = build.law_params(s, nom, path)
+        assert build.estimator_params(s, nom, path, lparams).meas_var == 0.0
     # The rules still respond to what they should: a wider design range changes them.
     wider = {**raw, "nominal": {**raw["nominal"], "payload_max": 2.0}}
     assert benchmark.frozen_parameters(wider, few, "levant", "oh1994") != frozen["levant", "oh1994"]
 
 
 def test_a_scenarios_kalman_filter_still_reads_the_judged_sensor_by_default():
-    # kalman_meas_var < 0 (the default) keeps today's behaviour outside the benchmark.
+    # estimator.kalman.meas_var < 0 (the default) keeps today's behaviour outside the benchmark.
     raw, _ = _shipped()
     s = scenario.from_dict(scenario.apply_overrides(raw, {"estimator.kind": "kalman", "sensor.noise_std": 1e-4}))
     from vsc_robot.paths import from_spec
 
     nom, path = build.nominal_model(s), from_spec(s.path)
-    _, design = build.law_params(s, nom, path)
-    assert build.estimator_params(s, nom, path, design).meas_var == pytest.approx(1e-8)
+    lparams, _ = build.law_params(s, nom, path)
+    assert build.estimator_params(s, nom, path, lparams).meas_var == pytest.approx(1e-8)
 
 
 # --------------------------------------------------------------------------- the same start
@@ -254,7 +254,7 @@ def test_the_benchmark_runs_both_protocols_end_to_end_with_the_new_rows_interval
         assert chosen == {min(cands, key=cands.get)}, (e, c, cands, chosen)
     # The Kalman candidate's R is the searched parameter; its frozen R is the tuning condition's 0.
     kal = [json.loads(r["parameters"]) for r in by["frozen", "steady"] if r["estimator"] == "kalman"]
-    assert all(p["estimator.kalman_meas_var"] == 0.0 for p in kal)
+    assert all(p["estimator.kalman.meas_var"] == 0.0 for p in kal)
     md = (d / "benchmark.md").read_text()
     for title in ("## frozen: steady-state max tracking error", "## tuned: steady-state max tracking error",
                   "## frozen: transient", "## tuned: transient", "## frozen: chattering", "## Ties",

@@ -20,6 +20,7 @@ import pytest
 from vsc_robot import build, cli, design, paths, scenario, testbed, tuning
 from vsc_robot.certify import falsify, robust_certificate
 from vsc_robot.errors import ScenarioError
+from vsc_robot.laws import robust_torque
 from vsc_robot.metrics import compute
 from vsc_robot.nominal import NominalModel, forest_all_terms_views
 from vsc_robot.run import simulate_setup
@@ -86,8 +87,8 @@ def test_bad_nominal_bounds_are_one_line_errors_naming_the_field():
         scenario.load("ur5_realistic", {"nominal.armature_uncertainty": -0.1})
     with pytest.raises(ScenarioError, match="nominal.link_mass_uncertainty: must be in"):
         scenario.load("ur5_realistic", {"nominal.link_mass_uncertainty": 1.5})
-    with pytest.raises(ScenarioError, match="controller.rt_cz: must be > 0"):
-        scenario.load("ur5_realistic", {"controller.rt_cz": [0.1, 0.0, 0.1, 0.1, 0.1, 0.1]})
+    with pytest.raises(ScenarioError, match="controller.robust_torque.cz: must be > 0"):
+        scenario.load("ur5_realistic", {"controller.robust_torque.cz": [0.1, 0.0, 0.1, 0.1, 0.1, 0.1]})
 
 
 # --------------------------------------------------------------------------------------- the design's claims
@@ -112,7 +113,8 @@ def test_the_mismatch_bound_holds_for_plants_drawn_inside_the_bounds(designs, na
     nom = nominal_model(s)
     path = paths.from_spec(s.path)
     n, nm, c = nom.n_joints, s.nominal, s.controller
-    lam, ki, zl = np.asarray(c.surface_slope), c.rt_integral_gain, c.rt_integral_limit
+    rt = robust_torque.table(s)  # the law's [controller.robust_torque] table
+    lam, ki, zl = np.asarray(c.surface_slope), rt.integral_gain, rt.integral_limit
     cz, cs = np.asarray(d.region[0]), np.asarray(d.region[1])
     a0, da = np.array(per_joint(nm.armature, n)), np.array(per_joint(nm.armature_uncertainty, n))
     fc0, dfc = np.array(per_joint(nm.coulomb_friction, n)), np.array(per_joint(nm.coulomb_friction_uncertainty, n))
@@ -136,7 +138,7 @@ def test_the_mismatch_bound_holds_for_plants_drawn_inside_the_bounds(designs, na
             q, qd_r = th + e1p, thd - lam * e1p - iz
             qdd_r = thdd - lam * (sv - lam * e1p - iz) - ki * e1p
             qd = qd_r + sv
-            f0 = fv0 * thd + fc0 * np.tanh(thd / c.rt_friction_velocity)
+            f0 = fv0 * thd + fc0 * np.tanh(thd / rt.friction_velocity)
             f = fv * qd + fc * np.where(np.abs(qd) > 1e-9, np.sign(qd), rng.uniform(-1, 1, n))
             delta = (pin.rnea(nom.model, dn, q, qd_r, qdd_r) - pin.rnea(true, dt, q, qd_r, qdd_r) + f0 - f + fv * sv
                      - pin.computeCoriolisMatrix(true, dt, q, qd_r) @ sv)
@@ -233,8 +235,8 @@ def test_without_the_rotor_inertia_in_the_nominal_model_the_wrist_tracks_worse()
     s = scenario.load("ur5_realistic")
     d = tuning.robust_design(s, nominal_model(s), paths.from_spec(s.path))
     with_rotor, _, _ = _run("ur5_realistic", 5.0)
-    without, _, _ = _run("ur5_realistic", 5.0, **{"nominal.armature": 0.0, "controller.rt_gain": d.gain.tolist(),
-                                                 "controller.rt_boundary_layer": d.boundary_layer.tolist()})
+    without, _, _ = _run("ur5_realistic", 5.0, **{"nominal.armature": 0.0, "controller.robust_torque.gain": d.gain.tolist(),
+                                                 "controller.robust_torque.boundary_layer": d.boundary_layer.tolist()})
     assert without[5] > 2.0 * with_rotor[5], (without, with_rotor)
 
 

@@ -57,6 +57,8 @@ from typing import Any, Callable
 import numpy as np
 
 from vsc_robot.errors import ScenarioError
+from vsc_robot.kinds import estimator_module, law_module
+from vsc_robot.registry import ESTIMATOR_KINDS
 from vsc_robot.scenario import Scenario
 
 #: The swept fields (one place, so a rename is one edit).
@@ -289,9 +291,11 @@ def plan_advice(source: str | Path, overrides: dict | None = None, *, out_root: 
                                  or not 0 < duration < math.inf):
         raise ScenarioError(f"--duration: must be a number > 0 s, got {duration!r}")
     s_file = scenario.load(source, overrides)
-    if s_file.estimator.kind != "high_gain":
-        raise ScenarioError(f"estimator.kind: must be 'high_gain' for advise (it sweeps the observer's eps), "
-                            f"got {s_file.estimator.kind!r}")
+    if getattr(estimator_module(s_file.estimator.kind), "peaking_time", None) is None:
+        # The advisor sweeps eps of an observer that peaks in eps (its part states its peaking time).
+        peaking = [k for k in ESTIMATOR_KINDS if getattr(estimator_module(k), "peaking_time", None) is not None]
+        raise ScenarioError(f"estimator.kind: must be {' or '.join(repr(k) for k in peaking)} for advise (it sweeps "
+                            f"the observer's eps), got {s_file.estimator.kind!r}")
     if window is None:
         if duration is None:
             window = s_file.window
@@ -305,7 +309,7 @@ def plan_advice(source: str | Path, overrides: dict | None = None, *, out_root: 
         overrides["sim.duration"] = float(duration)
     overrides["sim.window"] = list(window) if isinstance(window, (list, tuple)) else window
     s = scenario.load(source, overrides)  # validates the window against the duration
-    continuous = s.controller.law == "oh1994" and s.controller.switching == "sat"
+    continuous = getattr(law_module(s.controller.law), "boundary_layer_field", lambda s: None)(s) == MU_FIELD
     if mu_values is not None and not continuous:
         raise ScenarioError("--mu-values: only for the continuous law (controller.law = 'oh1994', "
                             "controller.switching = 'sat')")
@@ -450,7 +454,8 @@ def advise(plan: AdvisePlan, *, parallel: int | None = None, progress: bool = Tr
     advice = {
         "scenario": s.name, "source": plan.source,
         "overrides": {k: v for k, v in plan.overrides.items() if k not in ("sim.window",)},
-        "law": s.controller.law, "switching": s.controller.switching if s.controller.law == "oh1994" else None,
+        "law": s.controller.law,
+        "switching": getattr(law_module(s.controller.law), "metrics_fields", lambda s: {})(s).get("switching"),
         "control_dt": s.control_dt, "duration": s.sim.duration, "window": list(window), "metric": METRIC,
         "grid_rule": (f"{len(eps)} points log-spaced from {eps[0]:g} s down to {eps[-1]:g} s "
                       f"(default: 20 ms down to max(2 h, 20 ms / 64), h = {s.control_dt:g} s)"),

@@ -95,6 +95,7 @@ from typing import Any
 import numpy as np
 
 from vsc_robot.errors import ScenarioError
+from vsc_robot.kinds import estimator_module, law_module
 from vsc_robot.scenario import ESTIMATOR_KINDS, LAW_KINDS, Scenario, apply_overrides, from_dict, load_raw
 
 BENCHMARK_KEYS = ("estimators", "laws", "conditions", "tuning", "name", "parallel", "batch", "seeds",
@@ -104,6 +105,8 @@ BENCHMARK_KEYS = ("estimators", "laws", "conditions", "tuning", "name", "paralle
 LAW_LABELS = {**{k: {"controller.law": k} for k in LAW_KINDS},
               "oh1994": {"controller.law": "oh1994", "controller.switching": "sgn"},
               "oh1994_sat": {"controller.law": "oh1994", "controller.switching": "sat"}}
+#: The tuned protocol's law label when the file names none (and lists it): the thesis' law with sgn switching.
+DEFAULT_TUNED_LAW = "oh1994"
 #: Estimator labels: a kind, or the thesis' observer without its model input.
 ESTIMATOR_LABELS = {**{k: {"estimator.kind": k} for k in ESTIMATOR_KINDS},
                     "high_gain_no_d": {"estimator.kind": "high_gain", "estimator.model_input": False}}
@@ -220,7 +223,7 @@ def parse_spec(table: Any) -> BenchmarkSpec:
     if not isinstance(laws, list) or not laws or any(x not in LAW_LABELS for x in laws) or len(set(laws)) != len(laws):
         raise ScenarioError(f"benchmark.laws: must be a list of distinct labels from {', '.join(LAW_LABELS)} "
                             f"(got {laws!r})")
-    tlaws = table.get("tuned_laws", ["oh1994"] if "oh1994" in laws else laws[:1])
+    tlaws = table.get("tuned_laws", [DEFAULT_TUNED_LAW] if DEFAULT_TUNED_LAW in laws else laws[:1])
     if not isinstance(tlaws, list) or any(x not in laws for x in tlaws) or len(set(tlaws)) != len(tlaws):
         raise ScenarioError(f"benchmark.tuned_laws: must be a list of distinct labels from benchmark.laws "
                             f"(got {tlaws!r})")
@@ -306,29 +309,12 @@ def frozen_parameters(raw: dict, spec: BenchmarkSpec, estimator: str, law: str) 
     s = tuning_scenario(raw, spec, estimator, law)
     nominal = build_mod.nominal_model(s)
     path = from_spec(s.path)
-    lparams, design = build_mod.law_params(s, nominal, path)
-    out: dict[str, Any] = {}
-    if design is not None:  # the thesis' law: its design numbers, computed where the scenario leaves them
-        for k in ("beta", "rho_const", "sat_a_min", "sat_a_max", "sat_b_min", "sat_b_max"):
-            out[f"controller.{k}"] = [float(x) for x in getattr(design, k)]
-        out["controller.rho_quad"] = [[float(x) for x in row] for row in np.atleast_2d(design.rho_quad)]
-    if s.controller.law == "super_twisting":
-        out["controller.st_k1"] = [float(x) for x in lparams.k1]
-        out["controller.st_k2"] = [float(x) for x in lparams.k2]
-    ep = build_mod.estimator_params(s, nominal, path, design)
+    lparams, _ = build_mod.law_params(s, nominal, path)
     n = len(s.controller.surface_slope)
-    kind = s.estimator.kind
-    if kind == "finite_difference":
-        out["estimator.cutoff_hz"] = float(ep.cutoff_hz)
-    elif kind == "eso":
-        out["estimator.eso_bandwidth"] = float(ep.bandwidth)
-    elif kind == "levant":
-        out["estimator.levant_L"] = [float(x) for x in np.broadcast_to(np.asarray(ep.L, float), (n,))]
-    elif kind == "kalman":
-        out["estimator.kalman_accel_std"] = [float(x) for x in np.broadcast_to(np.asarray(ep.accel_std, float), (n,))]
-        out["estimator.kalman_meas_var"] = float(ep.meas_var)  # the tuning condition's sensor, frozen
-    elif kind == "ehgo":
-        out["estimator.ehgo_sigma_max"] = [float(x) for x in np.broadcast_to(np.asarray(ep.sigma_max, float), (n,))]
+    # Each part states which of its scenario fields pin the parameters its rule chose (``tuned_fields``).
+    out: dict[str, Any] = dict(getattr(law_module(s.controller.law), "tuned_fields", lambda p, n: {})(lparams, n))
+    ep = build_mod.estimator_params(s, nominal, path, lparams)
+    out.update(getattr(estimator_module(s.estimator.kind), "tuned_fields", lambda p, n: {})(ep, n))
     return out
 
 
@@ -341,22 +327,11 @@ def family_overrides(estimator: str, w: float, frozen: dict, base: Scenario) -> 
 
     See the module docstring for each family's map; the pair's other parameters stay frozen.
     """
-    e = base.estimator
     kind = ESTIMATOR_LABELS[estimator]["estimator.kind"]
-    if kind == "high_gain":
-        return {"estimator.eps": math.sqrt(e.alpha2) / w}
-    if kind == "ehgo":
-        return {"estimator.eps": 1.0 / w}
-    if kind == "eso":
-        return {"estimator.eso_bandwidth": w}
-    if kind == "finite_difference":
-        return {"estimator.cutoff_hz": w / (2.0 * math.pi)}
-    if kind == "levant":
-        w_rule = math.sqrt(e.alpha2) / e.eps
-        return {"estimator.levant_L": [x * (w / w_rule) ** 2 for x in frozen["estimator.levant_L"]]}
-    if kind == "kalman":
-        return {"estimator.kalman_meas_var": (max(frozen["estimator.kalman_accel_std"]) / (w * w)) ** 2}
-    raise ValueError(f"family_overrides: {estimator} has no tunable parameter")
+    at_bandwidth = getattr(estimator_module(kind), "at_bandwidth", None)  # the part's principal parameter
+    if at_bandwidth is None:
+        raise ValueError(f"family_overrides: {estimator} has no tunable parameter")
+    return at_bandwidth(w, frozen, base)
 
 
 # --------------------------------------------------------------------------- the matrix
@@ -623,13 +598,12 @@ def noise_gain(s: Scenario) -> float:
     from vsc_robot import estimators
     from vsc_robot.paths import from_spec
 
-    if s.estimator.kind == "true_velocity":
-        return 0.0
+    if getattr(estimator_module(s.estimator.kind), "READS_TRUE_STATE", False):
+        return 0.0  # the plant's velocity: no noise
     nominal = build_mod.nominal_model(s)
     path = from_spec(s.path)
-    _, design = build_mod.law_params(s, nominal, path)
     n = len(s.controller.surface_slope)
-    part = estimators.make(s.estimator.kind, build_mod.estimator_params(s, nominal, path, design), n, s.control_dt)
+    part = estimators.make(s.estimator.kind, build_mod.estimator_params(s, nominal, path), n, s.control_dt)
     part.reset(np.zeros(n), np.zeros(n))
     noise = np.random.default_rng(12345).normal(0.0, NOISE_GAIN_STD, (NOISE_GAIN_STEPS, n))
     z = np.zeros(n)
@@ -776,13 +750,17 @@ def _max_metric(row: dict | None, metric: str) -> float | None:
 
 
 def _estimator_fields(s: Scenario) -> dict:
+    """The run's estimator parameters as scenario fields: the shared ``[estimator]`` fields its part reads
+    (``SHARED_FIELDS``), then its own table's (the file's, else its defaults)."""
+    from vsc_robot.parts import config_type, own_table
+
     e = s.estimator
-    kind = e.kind
-    keep = {"high_gain": ("eps", "model_input"), "ehgo": ("eps", "ehgo_alpha", "ehgo_sigma_max", "model_input"),
-            "eso": ("eso_bandwidth",), "finite_difference": ("cutoff_hz",), "levant": ("levant_L",),
-            "kalman": ("kalman_accel_std", "kalman_meas_var")}.get(kind, ())
-    return {f"estimator.{k}": (list(getattr(e, k)) if isinstance(getattr(e, k), tuple) else getattr(e, k))
-            for k in keep}
+    mod = estimator_module(e.kind)
+    out = {f"estimator.{k}": getattr(e, k) for k in getattr(mod, "SHARED_FIELDS", ())}
+    table = own_table(s, mod) if config_type(mod) is not None else None
+    for f in dataclasses.fields(table) if table is not None else ():
+        out[f"estimator.{e.kind}.{f.name}"] = getattr(table, f.name)
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in out.items()}
 
 
 def write_csv(path: Path, rows: list[dict], frozen: dict, params: dict | None = None) -> None:

@@ -3,31 +3,22 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from vsc_robot import estimators, laws, models, paths, tuning
+from vsc_robot import estimators, laws, models, paths
 from vsc_robot import sensor as sensor_mod
 from vsc_robot.controller import Composition, CompositionBatch
-from vsc_robot.estimators import ehgo, eso, kalman, levant
-from vsc_robot.estimators.eso import EsoParams
-from vsc_robot.estimators.finite_difference import FiniteDifferenceParams
-from vsc_robot.estimators.kalman import KalmanParams
-from vsc_robot.estimators.levant import LevantParams
-from vsc_robot.estimators.high_gain import HighGainParams
-from vsc_robot.estimators.true_velocity import TrueVelocityParams
-from vsc_robot.laws.computed_torque import ComputedTorqueParams
-from vsc_robot.laws.oh1994 import Ch4Design, Oh1994Params
-from vsc_robot.laws.pd_gravity import PdGravityParams
-from vsc_robot.laws.robust_torque import RobustTorqueParams
+from vsc_robot.laws.oh1994 import Ch4Design
+from vsc_robot.tuning import Rules, computed_design  # noqa: F401  (computed_design: re-exported for build's callers)
 from vsc_robot.nominal import NominalModel
+from vsc_robot.parts import config_type
 # The nominal model's construction and the design's inputs live one floor down, shared with design and
 # tuning (which build calls), so the imports run one way; re-exported here for the callers of build.
 from vsc_robot.scenario_nominal import design_inputs, nominal_model  # noqa: F401
 from vsc_robot.plant import BatchPlant, Plant
-from vsc_robot.scenario import Scenario, per_joint, validate_dims
+from vsc_robot.scenario import Scenario, validate_dims
 from vsc_robot.simulate import n_control_steps
 
 
@@ -40,7 +31,7 @@ class Setup:
         plant: True plant (true payload).
         nominal: Nominal model (nominal payload).
         path: Desired path.
-        design: The oh1994 law's design numbers (None for the other laws).
+        design: The law's design numbers, for a law that has a design (``HAS_DESIGN``; the thesis' law), else None.
         controller: The built-in composition (estimator + law), reset.
         sensor: The position sensor.
         q0: Initial angles, shape (n,), rad.
@@ -79,104 +70,37 @@ def _plant_kwargs(s: Scenario) -> dict:
                 link_mass_error=p.link_mass_error, actuator_time_constant=s.actuator.time_constant)
 
 
-_DESIGNS: dict[tuple, object] = {}  # design_inputs -> Design: a sweep over eps or the true payload designs once
-_DESIGNS_MAX = 16
-
-
-def computed_design(s: Scenario, nominal: NominalModel, path):
-    """:func:`vsc_robot.design.design_for_scenario`, memoized on :func:`design_inputs` (it is pure)."""
-    from vsc_robot import design as design_mod  # lazily: scipy's optimizers are imported only for a design
-
-    key = design_inputs(s)
-    if key not in _DESIGNS:
-        if len(_DESIGNS) >= _DESIGNS_MAX:
-            _DESIGNS.pop(next(iter(_DESIGNS)))
-        _DESIGNS[key] = design_mod.design_for_scenario(s, nominal, path)
-    return _DESIGNS[key]
-
-
-def robust_torque_params(s: Scenario, nominal: NominalModel, path) -> RobustTorqueParams:
-    """The robust_torque law's parameters: ``rt_gain`` / ``rt_boundary_layer`` where given, else the design."""
-    c, n = s.controller, nominal.n_joints
-    if c.rt_gain and c.rt_boundary_layer:
-        gain, phi = np.asarray(c.rt_gain, float), np.asarray(c.rt_boundary_layer, float)
-    else:
-        d = tuning.robust_design(s, nominal, path)
-        gain = np.asarray(c.rt_gain, float) if c.rt_gain else d.gain
-        phi = np.asarray(c.rt_boundary_layer, float) if c.rt_boundary_layer else gain / d.loop_gain
-    nm = s.nominal
-    return RobustTorqueParams(
-        surface_slope=tuple(float(x) for x in c.surface_slope), gain=tuple(float(x) for x in gain),
-        boundary_layer=tuple(float(x) for x in phi), integral_gain=c.rt_integral_gain,
-        integral_limit=c.rt_integral_limit, projection_cz=tuple(tuning.rt_region(s, n)[0]),
-        projection_cs=tuple(tuning.rt_region(s, n)[1]),
-        coulomb0=per_joint(nm.coulomb_friction, n), viscous0=per_joint(nm.viscous_friction, n),
-        friction_velocity=c.rt_friction_velocity)
-
-
-def scenario_design(s: Scenario, nominal: NominalModel, path) -> Ch4Design:
-    """The design numbers: from the scenario where given, else computed (vsc_robot.design)."""
-    c = s.controller
-    given = {k: getattr(c, k) for k in ("beta", "rho_const", "rho_quad", "sat_a_min", "sat_a_max", "sat_b_min",
-                                        "sat_b_max")}
-    if not all(given.values()):
-        computed = computed_design(s, nominal, path)
-        fields = {k: (np.asarray(v, float) if v else getattr(computed, k)) for k, v in given.items()}
-    else:
-        fields = {k: np.asarray(v, float) for k, v in given.items()}
-    return Ch4Design(surface_slope=np.asarray(c.surface_slope, float), projection_cs=c.projection_cs,
-                     projection_cz=c.projection_cz, region_norm=c.region_norm, projection=c.nominal_projection,
-                     **fields)
-
-
-def estimator_params(s: Scenario, nominal: NominalModel, path, design: Ch4Design | None = None):
-    """The typed parameters of the scenario's estimator: given values, else the rules of :mod:`vsc_robot.tuning`."""
-    e = s.estimator
-    from vsc_robot.scenario import plugin_module
-
-    owner = plugin_module("estimator", e.kind)
-    if owner is not None:  # a kind that owns its configuration ([estimator.<kind>], docs/extending.md)
-        return owner.from_config(e.config_of(e.kind) or owner.Params(), s, nominal, path, design)
-    if e.kind == "high_gain":
-        if e.model_input:  # the thesis' observer, built exactly as before the option existed
-            return HighGainParams(eps=e.eps, alpha1=e.alpha1, alpha2=e.alpha2)
-        return HighGainParams(eps=e.eps, alpha1=e.alpha1, alpha2=e.alpha2, model_input=False)
-    if e.kind == "ehgo":
-        if e.ehgo_sigma_max:
-            return ehgo.EhgoParams(eps=e.eps, alpha=tuple(e.ehgo_alpha), sigma_max=tuple(e.ehgo_sigma_max),
-                                   model_input=e.model_input)
-        return ehgo.tune(e.eps, tuning.error_accel_bound(s, nominal, path, design), alpha=tuple(e.ehgo_alpha),
-                         model_input=e.model_input)
-    if e.kind == "finite_difference":
-        return FiniteDifferenceParams(cutoff_hz=e.cutoff_hz or 1.0 / (2.0 * math.pi * e.eps))
-    if e.kind == "eso":
-        return EsoParams(bandwidth=e.eso_bandwidth) if e.eso_bandwidth else eso.tune(e.eps, e.alpha1, e.alpha2)
-    if e.kind == "levant":
-        if e.levant_L:
-            return LevantParams(L=tuple(e.levant_L))
-        return levant.tune(tuning.error_accel_bound(s, nominal, path, design), margin=e.levant_margin)
-    if e.kind == "kalman":
-        r = (kalman.measurement_variance(s.sensor.noise_std, s.sensor.quantization) if e.kalman_meas_var < 0
-             else e.kalman_meas_var)
-        if e.kalman_accel_std:
-            return KalmanParams(accel_std=tuple(e.kalman_accel_std), meas_var=r)
-        return kalman.tune(tuning.error_accel_bound(s, nominal, path, design), meas_var=r)
-    return TrueVelocityParams()
+def _table(section: str, kind: str, mod, spec):
+    """The kind's typed table: the file's ``[<section>.<kind>]``, else its defaults (None when it has none)."""
+    tp = config_type(mod)
+    return spec.config_of(kind) or (tp() if tp is not None else None)
 
 
 def law_params(s: Scenario, nominal: NominalModel, path) -> tuple[object, Ch4Design | None]:
-    """The typed parameters of the scenario's law (and the oh1994 design, computed where the scenario leaves it)."""
-    c = s.controller
-    if c.law == "oh1994":
-        design = scenario_design(s, nominal, path)
-        return Oh1994Params(design=design, switching=c.switching, mu=c.mu), design
-    if c.law == "super_twisting":
-        return tuning.super_twisting_params(s, nominal, path), None
-    if c.law == "pd_gravity":
-        return PdGravityParams(bandwidth=c.bandwidth, damping_ratio=c.damping_ratio), None
-    if c.law == "robust_torque":
-        return robust_torque_params(s, nominal, path), None
-    return ComputedTorqueParams(bandwidth=c.bandwidth, damping_ratio=c.damping_ratio), None
+    """The typed parameters of the scenario's law (its module's ``from_config``: the given values, else the law's
+    rule or design), and the design they carry (the law module's ``design_of``; None for a law without one)."""
+    kind = s.controller.law
+    mod = laws.MODULES[kind]
+    params = mod.from_config(_table("controller", kind, mod, s.controller), s, nominal, path,
+                             Rules(s, nominal, path))
+    design_of = getattr(mod, "design_of", None)
+    return params, (design_of(params) if design_of is not None else None)
+
+
+def estimator_params(s: Scenario, nominal: NominalModel, path, law=None):
+    """The typed parameters of the scenario's estimator: its module's ``from_config`` (the given values, else the
+    kind's stated rule).
+
+    Args:
+        law: The law's typed parameters (the rules that bound the error acceleration read them); default: the
+            scenario's (:func:`law_params`).
+    """
+    kind = s.estimator.kind
+    mod = estimators.MODULES[kind]
+    if law is None:
+        law, _ = law_params(s, nominal, path)
+    return mod.from_config(_table("estimator", kind, mod, s.estimator), s, nominal, path,
+                           Rules(s, nominal, path, law))
 
 
 def initial_state(s: Scenario, path, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -258,10 +182,10 @@ def build(s: Scenario) -> Setup:
     """Builds the plant, sensor, nominal model, path, parts and controller of a scenario."""
     rig = build_rig(s)
     n, h, nominal, path = rig.plant.n_joints, s.control_dt, rig.nominal, rig.path
-    tau_max = np.asarray(s.plant.torque_limit, float) if s.plant.torque_limit else np.full(n, np.inf)
+    tau_max = torque_limits(s, n)
     lparams, design = law_params(s, nominal, path)
     law = laws.make(s.controller.law, lparams, nominal, path, n, h, tau_max)
-    est = estimators.make(s.estimator.kind, estimator_params(s, nominal, path, design), n, h)
+    est = estimators.make(s.estimator.kind, estimator_params(s, nominal, path, lparams), n, h)
     _, _, e_hat0 = initial_state(s, path, n)
     if s.estimator.init == "first_measurement":
         e_hat0 = first_measurement_estimate(rig)
@@ -269,16 +193,23 @@ def build(s: Scenario) -> Setup:
     return Setup(s, rig.plant, nominal, path, design, controller, rig.sensor, rig.q0, rig.qd0, e_hat0)
 
 
+def torque_limits(s: Scenario, n: int) -> np.ndarray:
+    """The actuator limits the controller knows, N m, shape (n,) (inf: none)."""
+    return np.asarray(s.plant.torque_limit, float) if s.plant.torque_limit else np.full(n, np.inf)
+
+
 def with_design(setup: Setup, design: Ch4Design) -> Setup:
-    """The same run with other oh1994 design numbers (a fresh composition; the plant and sensor are shared)."""
+    """The same run with other design numbers of a law that has a design (a fresh composition; the plant and
+    sensor are shared)."""
     s = setup.scenario
-    if s.controller.law != "oh1994":
-        raise ValueError(f"with_design: the scenario's law is {s.controller.law!r}, not 'oh1994'")
+    mod = laws.MODULES[s.controller.law]
+    if not getattr(mod, "HAS_DESIGN", False):
+        raise ValueError(f"with_design: the scenario's law {s.controller.law!r} has no design")
     c, n = setup.controller, setup.plant.n_joints
-    tau_max = c.law.st[laws.oh1994.ROWS.tau_max].copy()
-    law = laws.make("oh1994", Oh1994Params(design=design, switching=s.controller.switching, mu=s.controller.mu),
-                    setup.nominal, setup.path, n, s.control_dt, tau_max)
-    est = estimators.make(s.estimator.kind, estimator_params(s, setup.nominal, setup.path, design), n, s.control_dt)
+    lparams = mod.with_design(c.law.params, design)
+    law = laws.make(s.controller.law, lparams, setup.nominal, setup.path, n, s.control_dt, torque_limits(s, n))
+    est = estimators.make(s.estimator.kind, estimator_params(s, setup.nominal, setup.path, lparams), n,
+                          s.control_dt)
     controller = Composition(est, law, setup.nominal, setup.path, c.ref, s.control_dt, setup.e_hat0)
     return dataclasses.replace(setup, design=design, controller=controller)
 

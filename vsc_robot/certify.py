@@ -62,6 +62,13 @@ def composition_scenario(s: Scenario, interval: tuple[float, float]) -> Scenario
     return dataclasses.replace(s, nominal=nominal, controller=controller)
 
 
+def _reads_true_state(s) -> bool:
+    """The scenario's estimator reads the plant's true state (its part says so): not a realizable controller."""
+    from vsc_robot.kinds import estimator_module
+
+    return bool(getattr(estimator_module(s.estimator.kind), "READS_TRUE_STATE", False))
+
+
 def robust_certificate(s: Scenario, interval: tuple[float, float]) -> dict:
     """The robust_torque law's certificate over ``interval`` (a plain, JSON-ready mapping)."""
     from vsc_robot import paths
@@ -272,7 +279,7 @@ def certify(s: Scenario, interval: tuple[float, float] | None = None, *, falsifi
             pool.shutdown(cancel_futures=True)
     composition = f"{s.estimator.kind} + robust_torque"
     return {"scenario": s.name, "payload_interval": list(interval), "composition": composition,
-            "realizable": s.estimator.kind != "true_velocity", "certified": rob["certified"], "laws": laws,
+            "realizable": not _reads_true_state(s), "certified": rob["certified"], "laws": laws,
             "falsification": fals,
             "seconds": {"design": rob["design_seconds"], "thesis_condition": laws[-1].get("seconds") if thesis else None,
                         "falsification": fals["seconds"] if fals else None,
@@ -287,7 +294,7 @@ def format_certificate(cert: dict) -> str:
              f"{'' if cert['realizable'] else ' (NOT realizable: reads the true velocity)'}", ""]
     lines.append(f"{'law':15s} {'certified payload':22s} binding joint / condition")
     for law in cert["laws"]:
-        if law["law"] == "robust_torque":
+        if "certifiable_interval" not in law:  # the robust design's certificate (the thesis condition has an interval)
             b = law["binding"]
             got = f"[{lo:g}, {hi:g}] kg" if law["certified"] else "REFUSED"
             lines.append(f"{'robust_torque':15s} {got:22s} joint {b['joint']} {b['condition']} ({b['ratio']:.2f} of "

@@ -26,8 +26,6 @@ def _print_table(rows: list[dict], cols: list[str], units: dict | None = None) -
     print(tables.render([tables.header(c, units) for c in cols], [[str(r.get(c, "")) for c in cols] for r in rows]))
 
 
-#: The oh1994 law's design numbers a scenario may give (``controller.<field>``); the rest are computed.
-DESIGN_FIELDS = ("beta", "rho_const", "rho_quad", "sat_a_min", "sat_a_max", "sat_b_min", "sat_b_max")
 #: Per-joint metrics of the run summary, each with the window it is measured over.
 RUN_METRICS = (("ultimate_tracking_error", "ultimate"), ("tracking_error_max", "sim.window"),
                ("tracking_error_rms", "sim.window"), ("peak_velocity", "whole run"),
@@ -35,15 +33,11 @@ RUN_METRICS = (("ultimate_tracking_error", "ultimate"), ("tracking_error_max", "
                ("torque_total_variation_per_s", "whole run"), ("peak_estimation_error_velocity_late", "late"))
 
 
-def design_source(s) -> str:
-    """Where the oh1994 law's numbers of a run come from: the scenario's ``controller.*`` or the design module."""
-    given = [k for k in DESIGN_FIELDS if getattr(s.controller, k)]
-    if len(given) == len(DESIGN_FIELDS):
-        return f"design: scenario's numbers (controller.beta = {tables.vector(s.controller.beta)}, rho_*, sat_*)"
-    if not given:
-        return "design: computed from the nominal model (vsc-robot design prints it)"
-    missing = [k for k in DESIGN_FIELDS if k not in given]
-    return f"design: scenario's {', '.join(given)}; computed {', '.join(missing)} (vsc-robot design prints them)"
+def _part(family: str, kind):
+    """The module of a registered part kind, else None (a user's controller)."""
+    from vsc_robot import estimators, laws
+
+    return {"estimator": estimators.MODULES, "law": laws.MODULES}[family].get(kind)
 
 
 def _window_text(w) -> str:
@@ -52,18 +46,16 @@ def _window_text(w) -> str:
 
 def format_run_summary(name: str, s, m: dict, n_steps: int, wall_time_s: float, compile_time_s: float = 0.0) -> str:
     """What ``vsc-robot run`` prints: the parts, the windows, a metric x joint table with units, warnings."""
-    law = m.get("law")
+    est_mod, law_mod = _part("estimator", m.get("estimator")), _part("law", m.get("law"))
     head = (f"run {name}: {m['controller']}"
-            + (f", eps={s.estimator.eps:g} s" if m.get("estimator") == "high_gain" else "")
-            + (f", switching={s.controller.switching}" if law == "oh1994" else "")
-            + (f" mu={s.controller.mu:g} rad/s" if law == "oh1994" and s.controller.switching == "sat" else "")
+            + getattr(est_mod, "run_label", lambda s: "")(s) + getattr(law_mod, "run_label", lambda s: "")(s)
             + f", payload={s.plant.payload:g} kg, T={s.sim.duration:g} s")
     lines = [head]
     if m.get("reads_true_state"):
         lines.append("note: estimator true_velocity READS THE PLANT'S TRUE VELOCITY: the ideal sensor, not a "
                      "realizable controller (and not an upper bound on accuracy)")
-    if law == "oh1994":
-        lines.append(design_source(s))
+    if getattr(law_mod, "design_source", None) is not None:
+        lines.append(law_mod.design_source(s))
     window = m["window"]
     thesis = " (the thesis-figure window)" if list(window) == [1.0, 2.5] else ""
     lines.append(f"windows: sim.window {_window_text(window)}{thesis}; ultimate "
@@ -71,8 +63,8 @@ def format_run_summary(name: str, s, m: dict, n_steps: int, wall_time_s: float, 
                     if m.get("ultimate_window") else "window: none"))
     where = {"ultimate": _window_text(m["ultimate_window"]) if m.get("ultimate_window") else "-",
              "sim.window": _window_text(window), "whole run": "whole run",
-             "late": (f"t >= {10 * s.estimator.eps * math.log(1 / min(s.estimator.eps, 0.5)):.3g} s (10 eps ln 1/eps)"
-                      if m.get("estimator") == "high_gain" else "whole run")}
+             "late": (f"t >= {est_mod.peaking_time(s):.3g} s ({est_mod.PEAKING_RULE})"
+                      if getattr(est_mod, "peaking_time", None) is not None else "whole run")}
     n = m["n_joints"]
     rows = []
     for key, win in RUN_METRICS:

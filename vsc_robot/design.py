@@ -883,13 +883,13 @@ def loop_delay(s) -> float:
     """tau_loop, s: the delays a velocity loop sees, summed (the theory's floor on the boundary layer).
 
     Half a control period (zero-order hold), the sensor's transport delay, the largest actuator lag,
-    and the estimator's low-frequency lag: alpha1 eps / alpha2 for the high-gain observer (its
-    transfer from e2 to e2_hat is alpha2 / (eps^2 p^2 + alpha1 eps p + alpha2)), 2 eps for the others.
+    and the estimator's low-frequency lag, which the estimator's part states (its module's ``lag``:
+    alpha1 eps / alpha2 for the high-gain observers, whose transfer from e2 to e2_hat is
+    alpha2 / (eps^2 p^2 + alpha1 eps p + alpha2); 2 eps for the others; 0 for the plant's velocity).
     """
-    e = s.estimator
-    lag = e.alpha1 * e.eps / e.alpha2 if e.kind in ("high_gain", "ehgo") else 2.0 * e.eps
-    if e.kind == "true_velocity":
-        lag = 0.0
+    from vsc_robot.kinds import estimator_module
+
+    lag = estimator_module(s.estimator.kind).lag(s)
     act = max(_per_joint(s.actuator.time_constant, 1 if not isinstance(s.actuator.time_constant, tuple)
                          else len(s.actuator.time_constant)))
     return 0.5 * s.control_dt + s.sensor.delay + float(act) + lag
@@ -941,9 +941,9 @@ def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
     C(q, s) qd_r the plant's (Pinocchio's C is symmetric in its two velocity arguments; bounded at the
     payload's ends plus each link's share times d_j) and the last term the
     feed-forward's change over the loop's delay. The payload term is exact at the interval's ends
-    (the torque is affine in the payload mass). Then k_i = (1 + rt_margin) max |Delta_i|, G_i =
+    (the torque is affine in the payload mass). Then k_i = (1 + margin) max |Delta_i|, G_i =
     w_v H_ii,min (the smallest H_ii over the region, the payloads and the uncertainties) with w_v =
-    (pi / 4) / tau_loop unless ``rt_loop_bandwidth`` is set (the velocity loop H s' = -G s behind the
+    (pi / 4) / tau_loop unless ``[controller.robust_torque] loop_bandwidth`` is set (the velocity loop H s' = -G s behind the
     delay tau_loop crosses over at G / H <= w_v with at least 45 deg of phase margin), phi_i = k_i / G_i.
 
     Conditions (ratios <= 1): ``effort_limit`` (torque_needed / limit), ``region_s`` (phi / c_s: the
@@ -966,18 +966,20 @@ def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
     lo, hi = payload_range if payload_range is not None else (nm.payload_min, nm.payload_max)
     m0 = float(nm.payload)
     lam = _per_joint(c.surface_slope, n)
-    ki = float(c.rt_integral_gain)
-    zlim = float(c.rt_integral_limit) if ki > 0 else 0.0
-    cz = np.asarray(c.rt_cz, float) if c.rt_cz else np.full(n, float(c.projection_cz))
-    cs = np.asarray(c.rt_cs, float) if c.rt_cs else np.full(n, float(c.projection_cs))
+    from vsc_robot.laws import robust_torque
+
+    rt = robust_torque.table(s)  # the law's [controller.robust_torque] table
+    ki = float(rt.integral_gain)
+    zlim = float(rt.integral_limit) if ki > 0 else 0.0
+    cz, cs = robust_torque.region(s, n)
     fc0, dfc = _per_joint(nm.coulomb_friction, n), _per_joint(nm.coulomb_friction_uncertainty, n)
     fv0, dfv = _per_joint(nm.viscous_friction, n), _per_joint(nm.viscous_friction_uncertainty, n)
     da, dm = _per_joint(nm.armature_uncertainty, n), _per_joint(nm.link_mass_uncertainty, n)
     a0 = _per_joint(nm.armature, n)
-    vs = float(c.rt_friction_velocity)
+    vs = float(rt.friction_velocity)
     limit = (np.asarray(s.plant.torque_limit, float) if s.plant.torque_limit else np.full(n, np.inf))
     tau_loop = loop_delay(s)
-    w_v = float(c.rt_loop_bandwidth) or (math.pi / 4.0) / tau_loop  # 45 deg phase margin: w tau = pi / 4
+    w_v = float(rt.loop_bandwidth) or (math.pi / 4.0) / tau_loop  # 45 deg phase margin: w tau = pi / 4
 
     # The models the bound is linear in: links only (payload 0, no rotor inertia), a unit payload.
     base = nominal_model(s, payload=0.0).without_armature()
@@ -1073,7 +1075,7 @@ def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
 
     parts, tau_nom_max, torque_need = bound_for(m0)
     mismatch = sum(parts.values())
-    gain = (1.0 + c.rt_margin) * mismatch
+    gain = (1.0 + rt.margin) * mismatch
     loop_gain = w_v * np.maximum(h_min_plant, 1e-9)
     phi = gain / loop_gain
     # The law clamps its command to +-L; the sliding condition survives the clamp wherever the plant's own
@@ -1088,7 +1090,7 @@ def robust_torque_design(s, nominal: NominalModel, path, n_samples: int = 1500,
         p_try, _, _ = bound_for(float(m_try))
         mm = sum(p_try.values())
         # The plant's torque does not depend on m0; the margin eta and the boundary layer phi = k / G do.
-        util = max(((torque_need + c.rt_margin * mm) / limit).max(), ((1.0 + c.rt_margin) * mm / loop_gain / cs).max())
+        util = max(((torque_need + rt.margin * mm) / limit).max(), ((1.0 + rt.margin) * mm / loop_gain / cs).max())
         key = (round(float(util), 6), float(mm.sum()))
         if best_key is None or key < best_key:
             best, best_key = float(m_try), key

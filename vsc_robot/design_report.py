@@ -57,8 +57,9 @@ def design_to_dict(d: Design) -> dict:
     return out
 
 
-#: The oh1994 law's numbers a scenario may give as ``controller.<field>``; ``run`` computes the ones it leaves empty.
-RUN_DESIGN_FIELDS = ("beta", "rho_const", "rho_quad", "sat_a_min", "sat_a_max", "sat_b_min", "sat_b_max")
+#: The oh1994 law's numbers a scenario may give as ``controller.<field>``; ``run`` computes the ones it leaves empty
+#: (the law's own list).
+from vsc_robot.laws.oh1994 import DESIGN_FIELDS as RUN_DESIGN_FIELDS  # noqa: E402
 
 
 def used_by_run(s, design: dict) -> dict:
@@ -98,23 +99,33 @@ def design_report(s, options: DesignOptions | None = None) -> dict:
 
     nominal = nominal_model(s)
     validate_dims(s, nominal.n_joints)
-    if s.controller.law == "robust_torque":  # its own design (vsc_robot.design.robust_torque_design)
-        from vsc_robot.certify import robust_certificate
+    from vsc_robot.laws import MODULES
 
-        rc = robust_certificate(s, (s.nominal.payload_min, s.nominal.payload_max))
-        c = s.controller
-        return {"scenario": s.name, "model": s.plant.model, "n_joints": nominal.n_joints, "seed": s.seed,
-                "law": "robust_torque", "robust_design": rc,
-                "used_by_run": {"gain": "scenario (controller.rt_gain)" if c.rt_gain else "computed",
-                                "boundary_layer": "scenario (controller.rt_boundary_layer)"
-                                if c.rt_boundary_layer else "computed"}}
+    law_mod = MODULES[s.controller.law]
+    if getattr(law_mod, "CERTIFIED_DESIGN", False):  # a law with its own certified design (robust_torque)
+        return _certified_design_report(s, nominal, law_mod)
     path = paths.from_spec(s.path)
     d = design_for_scenario(s, nominal, path, options)
     dd = design_to_dict(d)
     law = s.controller.law
     return {"scenario": s.name, "model": s.plant.model, "n_joints": nominal.n_joints,
             "plant_inertia": s.plant.inertia, "seed": s.seed, "law": law, "design": dd,
-            "used_by_run": used_by_run(s, dd) if law == "oh1994" else None}
+            "used_by_run": used_by_run(s, dd) if getattr(law_mod, "HAS_DESIGN", False) else None}
+
+
+def _certified_design_report(s, nominal, law_mod) -> dict:
+    """The report of a law with its own robust design: the design and its certificate
+    (:func:`vsc_robot.certify.robust_certificate`), and which numbers the run uses (its table's, else computed)."""
+    from vsc_robot.certify import robust_certificate
+
+    rc = robust_certificate(s, (s.nominal.payload_min, s.nominal.payload_max))
+    law = s.controller.law
+    table = law_mod.table(s)
+    return {"scenario": s.name, "model": s.plant.model, "n_joints": nominal.n_joints, "seed": s.seed,
+            "law": law, "robust_design": rc,
+            "used_by_run": {"gain": f"scenario (controller.{law}.gain)" if table.gain else "computed",
+                            "boundary_layer": f"scenario (controller.{law}.boundary_layer)"
+                            if table.boundary_layer else "computed"}}
 
 
 def format_design_report(report: dict) -> str:

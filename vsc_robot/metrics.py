@@ -49,20 +49,26 @@ MIN_WINDOW = 0.25
 def error_time_constant(s: Scenario, law: str | None) -> float | None:
     """The slowest time constant of the law's nominal error dynamics, s (None for a user's controller).
 
-    Sliding-mode laws (oh1994, super_twisting): on sigma = m e1 + e2 = 0, e1' = -m e1, so 1 / min m.
-    Linear laws (pd_gravity, computed_torque): e1'' + 2 zeta w e1' + w^2 e1 = 0, slowest pole
-    w (zeta - sqrt(zeta^2 - 1)) for zeta > 1, w zeta below (and the repeated pole w at zeta = 1).
+    The law's part states it (its module's ``error_time_constant``): for the sliding-mode laws on
+    sigma = m e1 + e2 = 0, e1' = -m e1, so 1 / min m; for the linear laws the slowest pole of
+    e1'' + 2 zeta w e1' + w^2 e1 = 0. None for a user's controller (``law`` None) or a law that states none.
     """
-    c = s.controller
-    if law in ("oh1994", "super_twisting"):
-        return 1.0 / min(c.surface_slope)
-    if law == "robust_torque":  # on s = 0: e1'' + Lambda e1' + k_I e1 = 0, slowest root
-        lam, ki = min(c.surface_slope), c.rt_integral_gain
-        return 1.0 / (lam if ki <= 0 else (lam - math.sqrt(max(lam * lam - 4 * ki, 0.0))) / 2.0)
-    if law in ("pd_gravity", "computed_torque"):
-        z, w = c.damping_ratio, c.bandwidth
-        return 1.0 / (w * (z - math.sqrt(z * z - 1.0)) if z >= 1.0 else w * z)
-    return None
+    mod = _law(law)
+    rule = getattr(mod, "error_time_constant", None) if mod is not None else None
+    return rule(s) if rule is not None else None
+
+
+def _law(law: str | None):
+    """The module of a registered law, else None (a user's controller)."""
+    from vsc_robot.laws import MODULES
+
+    return MODULES.get(law) if law is not None else None
+
+
+def _estimator(kind: str | None):
+    from vsc_robot.estimators import MODULES
+
+    return MODULES.get(kind) if kind is not None else None
 
 
 def _settling_time(tau: float, repeated: bool, fraction: float) -> float:
@@ -91,11 +97,12 @@ def ultimate_start(s: Scenario, law: str | None, reaching: float | None = None) 
     tau = error_time_constant(s, law)
     if tau is None:
         return s.sim.duration / 2, "last half of the run (no error time constant known for this controller)"
-    sliding = law in ("oh1994", "super_twisting", "robust_torque")
+    mod = _law(law)
+    sliding = bool(getattr(mod, "SLIDING", False))
     # A measured reaching time beyond the allowance means the sigma threshold is below this run's sliding
     # band (e.g. a slow observer's), not a slow reaching: the design reaches from Omega_r within the allowance.
     t_r = min(REACHING_ALLOWANCE, REACHING_ALLOWANCE if reaching is None else reaching) if sliding else 0.0
-    repeated = not sliding and abs(s.controller.damping_ratio - 1.0) < 1e-12
+    repeated = not sliding and bool(getattr(mod, "repeated_pole", lambda s: False)(s))
     t_settle = _settling_time(tau, repeated, TRANSIENT_FRACTION)
     return t_r + t_settle, (f"rule: reaching {t_r:.3g} s + {TRANSIENT_FRACTION:.0%} settling {t_settle:.3g} s "
                             f"(error time constant {tau:.3g} s)")
@@ -161,15 +168,18 @@ def compute(traj: Trajectory, s: Scenario) -> dict:
                         "tracking_error_max measures the transient; ultimate_tracking_error is the ultimate error")
     duration = float(traj.t[-1] - traj.t[0]) or 1.0
     dtau = np.abs(np.diff(traj.tau, axis=0)).sum(axis=0) / duration
-    eps = s.estimator.eps
     est_kind = traj.info.get("estimator")
     law = traj.info.get("law")
+    est_mod, law_mod = _estimator(est_kind), _law(law)
+    est_fields = getattr(est_mod, "metrics_fields", lambda s: {})(s)
+    law_fields = getattr(law_mod, "metrics_fields", lambda s: {})(s)
     sat = traj.signals.get("sat_a"), traj.signals.get("sat_b")
     sat_any = (sat[0] > 0.5) | (sat[1] > 0.5) if sat[0] is not None and sat[1] is not None else None
     if traj.qd_hat is not None:
-        # "Late": after the high-gain observer's peaking has decayed (10 eps ln(1/eps)); other estimators: whole run.
-        late = (traj.t >= 10 * eps * math.log(1 / min(eps, 0.5))) if est_kind == "high_gain" else np.ones_like(traj.t,
-                                                                                                                bool)
+        # "Late": after an observer's peaking has decayed (its part's peaking_time, 10 eps ln(1/eps) for the
+        # high-gain observer); an estimator that does not peak: the whole run.
+        peaking = getattr(est_mod, "peaking_time", None)
+        late = (traj.t >= peaking(s)) if peaking is not None else np.ones_like(traj.t, bool)
         err = (np.abs(traj.signals["e2_hat"] - traj.e2) if "e2_hat" in traj.signals
                else np.abs(traj.qd_hat - traj.qd))
         est_err = (err[late] if late.any() else err).max(axis=0).tolist()
@@ -184,9 +194,9 @@ def compute(traj: Trajectory, s: Scenario) -> dict:
         "law": law,
         "reads_true_state": bool(traj.info.get("reads_true_state", False)),
         "path": s.path.kind,
-        "eps": eps if est_kind == "high_gain" else None,
-        "mu": s.controller.mu if (law == "oh1994" and s.controller.switching == "sat") else None,
-        "switching": s.controller.switching if law == "oh1994" else None,
+        "eps": est_fields.get("eps"),
+        "mu": law_fields.get("mu"),
+        "switching": law_fields.get("switching"),
         "payload": s.plant.payload,
         "nominal_payload": s.nominal.payload,
         "duration": s.sim.duration,

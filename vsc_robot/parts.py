@@ -56,6 +56,18 @@ KERNELS = {
 TRUE_STATE_UPDATE = ("k", "st", "mat", "q_meas", "qd_true", "theta_d", "theta_d_dot", "e1_hat", "e2_hat")
 
 
+#: The properties each part family's modules must state (what the other modules ask of a kind; see
+#: ``docs/extending.md`` for them and for the optional ones, whose defaults are stated there).
+PROPERTIES = {
+    "estimator": {"from_config": "from_config(config, s, nominal, path, rules): the parameters to run with",
+                  "lag": "lag(s): the velocity estimate's low-frequency lag, s (the designs' loop delay)"},
+    "law": {"from_config": "from_config(config, s, nominal, path, rules): the parameters to run with",
+            "accel_authority": "accel_authority(s, params, rules): the error acceleration it can command, rad/s^2",
+            "error_time_constant": "error_time_constant(s): its nominal error dynamics' slowest time constant, s",
+            "SLIDING": "SLIDING: True for a sliding-mode law (the ultimate window waits for its reaching phase)"},
+}
+
+
 class PartContractError(TypeError):
     """A part module breaks a contract the loop relies on (named at import, not found as a wrong result)."""
 
@@ -64,9 +76,10 @@ def check_registry(family: str, modules: dict) -> None:
     """Checks every module of a part family against the contracts the compiled loop relies on.
 
     Per module: a row declaration ``ROWS`` (:func:`vsc_robot.layout.rows`), logged ``SIGNALS`` that are
-    consecutive rows of it in that order (the loop copies them as one block), ``prepare`` and ``reset``, and
-    the family's kernels with the parameters of :data:`KERNELS` (one signature for every kind, so the dispatch
-    cannot pass an argument to the wrong parameter).
+    consecutive rows of it in that order (the loop copies them as one block), ``prepare`` and ``reset``, the
+    properties of :data:`PROPERTIES` (what other modules ask of the kind), and the family's kernels with the
+    parameters of :data:`KERNELS` (one signature for every kind, so the dispatch cannot pass an argument to
+    the wrong parameter).
 
     Args:
         family: ``"estimator"`` or ``"law"``.
@@ -96,6 +109,10 @@ def check_registry(family: str, modules: dict) -> None:
         for fn in ("prepare", "reset"):
             if not callable(getattr(mod, fn, None)):
                 raise PartContractError(f"{where}: no {fn}() function")
+        for name, what in PROPERTIES[family].items():
+            value = getattr(mod, name, None)
+            if value is None or (name.islower() and not callable(value)):
+                raise PartContractError(f"{where}: no {name} (the part must state {what})")
         for name, params in KERNELS[family].items():
             kernel = getattr(mod, name, None)
             if kernel is None:
@@ -105,3 +122,66 @@ def check_registry(family: str, modules: dict) -> None:
             expected = TRUE_STATE_UPDATE if getattr(mod, "READS_TRUE_STATE", False) and name == "update" else params
             if got != expected:
                 raise PartContractError(f"{where}: {name}{got} must take {expected}")
+
+
+# --------------------------------------------------------------------------- a kind's own configuration
+
+#: The scenario section of each family's kinds' tables: ``[estimator.<kind>]``, ``[controller.<law>]``.
+SECTION = {"estimator": "estimator", "law": "controller"}
+
+
+def param(default, *, unit: str = "", allowed: str = "", ok=None, per_joint: bool = False, whole: bool = False):
+    """A field of a kind's configuration table, with the metadata validation, the tables and the docs read.
+
+    Args:
+        default: The value when the table leaves it out (a kind's rule reads 0 / ``()`` as "not given").
+        unit: The field's unit, as the printed tables show it ("" = dimensionless).
+        allowed: What the one-line error says a value must be, e.g. ``"> 0 rad/s^2 per joint (empty: the rule)"``.
+        ok: A check of one value (of each value of a list); None = any value of the field's type.
+        per_joint: A list of one value per joint (its length is checked against the model's joints).
+        whole: ``ok`` checks the whole value (a list as one), not each of its values.
+    """
+    from dataclasses import field
+
+    return field(default=default, metadata={"unit": unit, "allowed": allowed, "ok": ok, "per_joint": per_joint,
+                                                 "whole": whole})
+
+
+def config_type(module):
+    """The type of a kind's scenario table: the module's ``Config`` (else its ``Params``, as in
+    ``docs/extending.md``), or None when the kind has no table."""
+    import dataclasses
+
+    for name in ("Config", "Params"):
+        tp = getattr(module, name, None)
+        if dataclasses.is_dataclass(tp) and callable(getattr(module, "from_config", None)):
+            return tp
+    return None
+
+
+def check_config(where: str, config) -> None:
+    """Checks a kind's table against its fields' ``ok`` metadata (:func:`param`).
+
+    Raises:
+        vsc_robot.errors.ScenarioError: ``"<where>.<field>: must be <allowed> (got <value>)"``.
+    """
+    import dataclasses
+
+    from vsc_robot.errors import ScenarioError
+
+    for f in dataclasses.fields(config):
+        ok = f.metadata.get("ok")
+        value = getattr(config, f.name)
+        values = (value,) if f.metadata.get("whole") or not isinstance(value, tuple) else value
+        if ok is not None and not all(ok(x) for x in values):
+            shown = list(value) if isinstance(value, tuple) else value
+            raise ScenarioError(f"{where}.{f.name}: must be {f.metadata.get('allowed') or 'valid'} (got {shown!r})")
+
+
+def own_table(s, module):
+    """The scenario's table of ``module``'s kind (``[estimator.<kind>]`` / ``[controller.<law>]``): the file's,
+    else the defaults of the module's configuration type (None when the kind has none)."""
+    package, kind = module.__name__.rsplit(".", 1)
+    spec = s.estimator if package.endswith("estimators") else s.controller
+    tp = config_type(module)
+    return spec.config_of(kind) or (tp() if tp is not None else None)

@@ -618,7 +618,8 @@ def parts_comparison(all_rows: list[dict], error: str, error_label: str, path: P
     width = 0.8 / max(1, len(bar_keys))
     x0 = np.arange(len(laws))
     for k, (est, other) in enumerate(bar_keys):
-        label = (est or "estimator") + (" (not realizable)" if est == "true_velocity" else "") + \
+        not_realizable = _reads_true_state(est)
+        label = (est or "estimator") + (" (not realizable)" if not_realizable else "") + \
                 (f", {other}" if other else "")
         for row, what in enumerate(("error", "peak_torque")):
             for j in range(len(joints)):
@@ -634,7 +635,7 @@ def parts_comparison(all_rows: list[dict], error: str, error_label: str, path: P
                 xs = x0 - 0.4 + width * (k + 0.5)
                 drawn = ax.bar(xs, heights, width * 0.92, color=f"C{k % 10}",
                                label=label if (row, j) == (0, 0) else None,
-                               hatch="//" if est == "true_velocity" else None, edgecolor="white", linewidth=0.5)
+                               hatch="//" if not_realizable else None, edgecolor="white", linewidth=0.5)
                 ax.bar_label(drawn, labels=[f"{h:.3g}" if math.isfinite(h) else "" for h in heights], fontsize=6,
                              padding=1)
                 for g in failed:
@@ -794,3 +795,11 @@ def sweep_report(summary_csv: str | Path, out_dir: str | Path, *, notes: list[st
 
     (out / "fits.json").write_text(json.dumps(fits, indent=2))
     return written
+
+
+def _reads_true_state(estimator: str | None) -> bool:
+    """An estimator column that reads the plant's true state (its part says so); a label that is not a kind
+    (a user's controller, a variant) does not."""
+    from vsc_robot.estimators import MODULES
+
+    return bool(getattr(MODULES.get(estimator), "READS_TRUE_STATE", False))

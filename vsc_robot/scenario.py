@@ -163,62 +163,41 @@ class PathSpec:
 class EstimatorSpec:
     """The velocity estimator: measured positions in, (e1_hat, e2_hat) out.
 
-    Parameters left at 0 or empty are set by the stated rules of :mod:`vsc_robot.tuning` (from the
-    nominal model, the payload range, the path and the law; never from the judged conditions).
+    The fields here are the ones every estimator shares (its kind, its initial estimate, the time scale
+    ``eps`` the tuning rules read); a kind's own parameters are its ``[estimator.<kind>]`` table, typed by
+    its module's ``Config`` (see ``docs/extending.md`` and ``vsc-robot fields``). Parameters left at 0 or
+    empty there are set by the kind's stated rule (from the nominal model, the payload range, the path and
+    the law; never from the judged conditions).
 
     Attributes:
-        kind: ``"high_gain"`` (the thesis' observer (4.3)-(4.4)), ``"finite_difference"`` (backward
-            difference + first-order low-pass), ``"levant"`` (Levant's robust exact differentiator,
-            implicit discretization), ``"eso"`` (linear extended state observer, Gao's bandwidth
-            parametrization, with the nominal model as known input), ``"kalman"`` (steady-state
-            Kalman filter on a constant-velocity + white-acceleration model), or ``"true_velocity"``
-            (reads the plant's velocity: NOT realizable, the ideal sensor -- not an upper bound on accuracy; every output of such a run
-            says so).
-        eps: High gain: epsilon, s (> 0); observer gains alpha/eps^i. Also sets the rules of
-            finite_difference and eso (the same bandwidth scale).
-        alpha1: High gain: alpha1 (> 0).
+        kind: A registered estimator (:data:`vsc_robot.registry.ESTIMATOR_KINDS`): ``"high_gain"`` (the
+            thesis' observer (4.3)-(4.4)), ``"finite_difference"``, ``"levant"``, ``"eso"``, ``"kalman"``,
+            ``"ehgo"``, or ``"true_velocity"`` (reads the plant's velocity: NOT realizable, the ideal sensor --
+            not an upper bound on accuracy; every output of such a run says so).
+        eps: The estimators' time scale, s (> 0): the high-gain observers' epsilon (gains alpha/eps^i),
+            and the scale of the finite_difference and eso rules (the same bandwidth).
+        alpha1: High gain: alpha1 (> 0); also the eso rule's and the design's lag.
         alpha2: High gain: alpha2 (> 0); s^2 + alpha1 s + alpha2 must have real roots.
-        cutoff_hz: Finite difference: low-pass cutoff f_c, Hz (>= 0; 0 = the rule 1 / (2 pi eps)).
-        levant_L: Levant: bound L_i on |e1_i''|, rad/s^2 (> 0), one per joint; empty = the rule.
-        levant_margin: Levant: the rule's margin, L = (1 + margin) A (>= 0).
-        eso_bandwidth: ESO: observer bandwidth omega0, rad/s (>= 0; 0 = the rule sqrt(alpha2) / eps).
-        kalman_accel_std: Kalman: process noise sigma_a per joint, rad/s^2 (> 0); empty = the rule.
-        kalman_meas_var: Kalman: measurement variance R, rad^2 (>= 0); < 0 (the default) = the judged
-            sensor's datasheet, noise_std^2 + quantization^2 / 12 (the benchmark's frozen protocol sets it
-            from the tuning condition instead).
-        model_input: high_gain, ehgo: feed the nominal model's prediction d (the thesis' (4.4)) into the
-            observer (true, the thesis); false = the same observer with d = 0.
-        ehgo_alpha: Extended high-gain observer: (alpha1, alpha2, alpha3), s^3 + alpha1 s^2 + alpha2 s +
-            alpha3 Hurwitz (default (3, 3, 1): all poles at -1/eps).
-        ehgo_sigma_max: Extended high-gain observer: saturation level of the extended state per joint,
-            rad/s^2 (> 0); empty = the rule (the error-acceleration bound of :mod:`vsc_robot.tuning`).
+        model_input: The model-based observers (high_gain, ehgo): feed the nominal model's prediction d (the
+            thesis' (4.4)) into the observer (true, the thesis); false = the same observer with d = 0.
         init: The estimator's initial estimate: ``"e_hat0"`` (``initial.e_hat0``, the default) or
             ``"first_measurement"`` (e1_hat(0) = q_meas(0) - theta_d(0), e2_hat(0) = 0: what an
             estimator started from its first encoder reading knows; ``initial.e_hat0`` must stay "zero").
-        config: The ``[estimator.<kind>]`` tables of the kinds that own their configuration (a module with
-            ``Params`` and ``from_config``, see ``docs/extending.md``): (kind, that module's typed ``Params``)
+        config: The ``[estimator.<kind>]`` tables the file gives: (kind, that module's typed ``Config``)
             pairs, sorted by kind (a tuple: the scenario stays hashable); filled from the file, never by hand.
-    Fields of the other kinds are ignored, so that a sweep can switch ``estimator.kind``.
+    Tables of the other kinds are ignored, so that a sweep can switch ``estimator.kind``.
     """
 
     kind: str = "high_gain"
     eps: float = 0.005
     alpha1: float = 2.0
     alpha2: float = 1.0
-    cutoff_hz: float = 0.0
-    levant_L: Vec = ()
-    levant_margin: float = 0.25
-    eso_bandwidth: float = 0.0
-    kalman_accel_std: Vec = ()
-    kalman_meas_var: float = -1.0
     model_input: bool = True
-    ehgo_alpha: Vec = (3.0, 3.0, 1.0)
-    ehgo_sigma_max: Vec = ()
     init: str = "e_hat0"
     config: tuple = ()
 
     def config_of(self, kind: str):
-        """The typed ``[estimator.<kind>]`` table of a plug-in kind, or None when the file gives none."""
+        """The typed ``[estimator.<kind>]`` table the file gives, or None (the kind's defaults then apply)."""
         return dict(self.config).get(kind)
 
 
@@ -231,16 +210,14 @@ class ControllerSpec:
     they are used as is. Fields of the other laws are ignored, so that a sweep can switch ``law``.
 
     Attributes:
-        law: ``"oh1994"`` (globally bounded saturated sliding mode), ``"super_twisting"`` (second-order
-            sliding mode on the same surface, with nominal model compensation), ``"pd_gravity"`` (PD
-            on the estimated errors + nominal gravity) or ``"computed_torque"``.
+        law: A registered law (:data:`vsc_robot.registry.LAW_KINDS`): ``"oh1994"`` (globally bounded
+            saturated sliding mode), ``"super_twisting"`` (second-order sliding mode on the same surface, with
+            nominal model compensation), ``"pd_gravity"`` (PD on the estimated errors + nominal gravity),
+            ``"computed_torque"`` or ``"robust_torque"``. The super_twisting and robust_torque laws' own
+            parameters are their ``[controller.<law>]`` tables (their modules' ``Config``).
         bandwidth: pd_gravity, computed_torque: closed-loop natural frequency omega_n of the gain
             rule, rad/s (> 0); the default 20 rad/s is a tenth of the thesis observer's 1/eps.
         damping_ratio: pd_gravity, computed_torque: zeta of the gain rule (> 0).
-        st_k1: super_twisting: square-root gain k1 per joint (> 0); empty = the rule (vsc_robot.tuning).
-        st_k2: super_twisting: integrator gain k2 per joint (>= 0); empty = the rule.
-        st_reaching_time: super_twisting: the rule's reaching time from |sigma| = c_s, s (> 0).
-        st_margin: super_twisting: the rule's margin on the payload perturbation's slope (>= 0).
         surface_slope: m_i of sigma_i = m_i e1_i + e2_i, 1/s (> 0), one per joint.
         switching: ``"sgn"`` (discontinuous) or ``"sat"`` (sat(sigma/mu)).
         mu: Boundary-layer width for ``"sat"``, rad/s (> 0).
@@ -263,29 +240,12 @@ class ControllerSpec:
         design_domain: Configurations N is bounded over when computed: ``"limits"`` (all, within the
             joint ranges) or ``"region"`` (theta_d(t) + e1 with e in Omega_r: less conservative).
         design_margin: Relative safety margin on computed N, rho, k_s and saturation levels (>= 0).
-        rt_gain: robust_torque: robust torque k_i per joint, N m (> 0); empty = the design
-            (:func:`vsc_robot.design.robust_torque_design`: (1 + rt_margin) times the bound on the torque
-            mismatch over the region).
-        rt_boundary_layer: robust_torque: phi_i per joint, rad/s (> 0); empty = the design (k_i / G_i,
-            G_i the loop's gain rule).
-        rt_integral_gain: robust_torque: k_I of s = e2 + Lambda e1 + k_I z, 1/s^2 (>= 0; 0 = no integral).
-        rt_integral_limit: robust_torque: bound on |k_I z|, rad/s (>= 0).
-        rt_friction_velocity: robust_torque: v_s of the smooth Coulomb term tanh(theta_d' / v_s), rad/s (> 0).
-        rt_loop_bandwidth: robust_torque: the gain rule's velocity-loop bandwidth w_v, rad/s (>= 0; 0 = the
-            rule w_v = (pi / 4) / tau_loop from the loop's delays, see the design).
-        rt_margin: robust_torque: relative margin of k over the mismatch bound (> 0).
-        rt_cz: robust_torque: per-joint bound c_z,i of the projected e1 (and of the design's region), rad
-            (> 0); empty = projection_cz for every joint.
-        rt_cs: robust_torque: per-joint bound c_s,i of the projected s, rad/s (> 0); empty = projection_cs.
+        config: The ``[controller.<law>]`` tables the file gives, as :attr:`EstimatorSpec.config`.
     """
 
     law: str = "oh1994"
     bandwidth: float = 20.0
     damping_ratio: float = 1.0
-    st_k1: Vec = ()
-    st_k2: Vec = ()
-    st_reaching_time: float = 0.25
-    st_margin: float = 0.25
     surface_slope: Vec = (2.0, 2.0)
     switching: str = "sgn"
     mu: float = 0.05
@@ -306,15 +266,11 @@ class ControllerSpec:
     gamma: Vec = ()
     design_domain: str = "limits"
     design_margin: float = 0.05
-    rt_gain: Vec = ()
-    rt_boundary_layer: Vec = ()
-    rt_integral_gain: float = 0.0
-    rt_integral_limit: float = 0.0
-    rt_friction_velocity: float = 0.02
-    rt_loop_bandwidth: float = 0.0
-    rt_margin: float = 0.25
-    rt_cz: Vec = ()
-    rt_cs: Vec = ()
+    config: tuple = ()
+
+    def config_of(self, kind: str):
+        """The typed ``[controller.<law>]`` table the file gives, or None (the law's defaults then apply)."""
+        return dict(self.config).get(kind)
 
 
 @dataclass(frozen=True)
@@ -415,19 +371,53 @@ class Scenario:
     def to_dict(self) -> dict[str, Any]:
         """Plain mapping (lists for tuples), suitable for TOML/JSON; :func:`from_dict` reads it back.
 
-        A plug-in kind's configuration is written as the ``[estimator.<kind>]`` table it came from.
+        A kind's configuration is written as the ``[estimator.<kind>]`` / ``[controller.<law>]`` table it came from.
         """
         out = _plain(dataclasses.asdict(self))
-        out["estimator"].update({kind: table for kind, table in out["estimator"].pop("config", [])})
+        for section in ("estimator", "controller"):
+            out[section].update({kind: table for kind, table in out[section].pop("config", [])})
         return out
 
 
 #: The part kinds a scenario may choose (each module's registry holds the same names).
 from vsc_robot.registry import ESTIMATOR_KINDS, LAW_KINDS, PATH_KINDS  # noqa: E402  (the one list of each)
 
-#: Fields that moved: old dotted name -> new one (a file or --set that uses the old name is told where it went).
-MOVED = {"controller.eps": "estimator.eps", "controller.alpha1": "estimator.alpha1",
-         "controller.alpha2": "estimator.alpha2"}
+#: THE rename table of fields that moved: old dotted name -> new one. A file, ``--set`` or ``--grid`` that uses an
+#: old name is told the new one (one line, exit 2); tools that rewrite old scenario files read this table.
+MOVED = {
+    "controller.eps": "estimator.eps", "controller.alpha1": "estimator.alpha1",
+    "controller.alpha2": "estimator.alpha2",
+    # A kind's own parameters moved into its table (issue 18): [estimator.<kind>], [controller.<law>].
+    "estimator.cutoff_hz": "estimator.finite_difference.cutoff_hz",
+    "estimator.levant_L": "estimator.levant.L",
+    "estimator.levant_margin": "estimator.levant.margin",
+    "estimator.eso_bandwidth": "estimator.eso.bandwidth",
+    "estimator.kalman_accel_std": "estimator.kalman.accel_std",
+    "estimator.kalman_meas_var": "estimator.kalman.meas_var",
+    "estimator.ehgo_alpha": "estimator.ehgo.alpha",
+    "estimator.ehgo_sigma_max": "estimator.ehgo.sigma_max",
+    "controller.st_k1": "controller.super_twisting.k1",
+    "controller.st_k2": "controller.super_twisting.k2",
+    "controller.st_reaching_time": "controller.super_twisting.reaching_time",
+    "controller.st_margin": "controller.super_twisting.margin",
+    "controller.rt_gain": "controller.robust_torque.gain",
+    "controller.rt_boundary_layer": "controller.robust_torque.boundary_layer",
+    "controller.rt_integral_gain": "controller.robust_torque.integral_gain",
+    "controller.rt_integral_limit": "controller.robust_torque.integral_limit",
+    "controller.rt_friction_velocity": "controller.robust_torque.friction_velocity",
+    "controller.rt_loop_bandwidth": "controller.robust_torque.loop_bandwidth",
+    "controller.rt_margin": "controller.robust_torque.margin",
+    "controller.rt_cz": "controller.robust_torque.cz",
+    "controller.rt_cs": "controller.robust_torque.cs",
+}
+
+
+def moved_error(old: str) -> ScenarioError:
+    """The one-line error of a field that moved (:data:`MOVED`)."""
+    new = MOVED[old]
+    why = ("the velocity estimator's parameters live in [estimator]" if new.count(".") == 1
+           else f"a kind's own parameters live in its [{new.rsplit('.', 1)[0]}] table")
+    return ScenarioError(f"{old}: moved to {new} ({why})")
 
 
 #: Largest waypoint table (``path.file``) read.
@@ -454,28 +444,6 @@ def _read_path_file(pa: PathSpec):
         at = f" (row {int(where[1]) + 2}, column {where[2]})" if where else ""
         raise ScenarioError(f"path.file: {pa.file}: not a waypoint table{at}: expected a header line, then rows "
                             "t, q1_deg, ..., qn_deg of numbers separated by commas, at least 2 rows") from None
-
-
-def _validate_waypoints(pa: PathSpec) -> None:
-    import numpy as np
-
-    if pa.kind == "spline" and pa.file:
-        times, w = _read_path_file(pa)
-    else:
-        check_field(len(pa.waypoints_deg) >= 2, "path.waypoints_deg", "at least 2 rows of joint angles, deg",
-                    [list(r) for r in pa.waypoints_deg])
-        widths = {len(r) for r in pa.waypoints_deg}
-        check_field(len(widths) == 1, "path.waypoints_deg", "rows of equal length (one angle per joint)",
-                    [list(r) for r in pa.waypoints_deg])
-        times, w = np.asarray(pa.times, float), np.asarray(pa.waypoints_deg, float)
-    if pa.kind == "quintic":
-        check_field(len(pa.durations) == len(w) - 1 and all(d > 0 for d in pa.durations), "path.durations",
-                    f"{len(w) - 1} durations > 0 s (one per move between waypoints)", list(pa.durations))
-    else:
-        where = "path.file" if pa.file else "path.times"
-        check_field(len(times) == len(w) and len(times) >= 2 and times[0] == 0 and bool(np.all(np.diff(times) > 0)),
-                    where, f"{len(w)} strictly increasing times from 0 s (one per waypoint)",
-                    f"{len(times)} times in the file's first column" if pa.file else list(times))  # not its content
 
 
 # --------------------------------------------------------------------------- parsing
@@ -537,7 +505,8 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
 
 
 def plugin_module(family: str, kind: str):
-    """The module of a registered ``kind`` that owns its configuration (``Params`` and ``from_config``), else None.
+    """The module of a registered ``kind`` that owns its configuration (``Config`` or ``Params``, and
+    ``from_config``), else None.
 
     Args:
         family: ``"estimator"`` or ``"controller"`` (the scenario section).
@@ -549,23 +518,36 @@ def plugin_module(family: str, kind: str):
         return None
     import importlib
 
+    from vsc_robot.parts import config_type
+
     mod = importlib.import_module(f"{package}.{kind}")
-    return mod if callable(getattr(mod, "from_config", None)) and dataclasses.is_dataclass(
-        getattr(mod, "Params", None)) else None
+    return mod if config_type(mod) is not None else None
+
+
+def config_table(family: str, kind: str):
+    """The type of the ``[<family>.<kind>]`` table (the kind module's ``Config``), or None."""
+    from vsc_robot.parts import config_type
+
+    mod = plugin_module(family, kind)
+    return config_type(mod) if mod is not None else None
+
+
+#: The sections whose kinds own tables: spec class name -> scenario section.
+_KIND_SECTIONS = {"EstimatorSpec": "estimator", "ControllerSpec": "controller"}
 
 
 def _plugin_tables(cls: type, raw: dict, where: str) -> tuple[dict, dict]:
-    """Splits ``[estimator.<kind>]`` tables of plug-in kinds off ``raw``: (the rest, kind -> typed Params)."""
-    family = {"EstimatorSpec": "estimator"}.get(cls.__name__) if cls.__module__ == __name__ else None
+    """Splits the ``[<section>.<kind>]`` tables of kinds off ``raw``: (the rest, kind -> typed Config)."""
+    family = _KIND_SECTIONS.get(cls.__name__) if cls.__module__ == __name__ else None
     if family is None:
         return raw, {}
     rest, config = {}, {}
     for key, value in raw.items():
-        mod = plugin_module(family, key) if isinstance(value, dict) else None
-        if key == "config" or mod is None:
+        tp = config_table(family, key) if isinstance(value, dict) else None
+        if key == "config" or tp is None:
             rest[key] = value if key != "config" else _refuse_config(where)
         else:
-            config[key] = build_dataclass(mod.Params, value, f"{where}.{key}")
+            config[key] = build_dataclass(tp, value, f"{where}.{key}")
     return rest, config
 
 
@@ -583,10 +565,8 @@ def build_dataclass(cls: type, raw: Any, where: str) -> Any:
     unknown = sorted(set(raw) - names)
     if unknown:
         prefix = f"{where}." if where else ""
-        moved = MOVED.get(f"{prefix}{unknown[0]}") if cls.__module__ == __name__ else None
-        if moved:
-            raise ScenarioError(f"{prefix}{unknown[0]}: moved to {moved} (the velocity estimator's parameters live "
-                                "in [estimator])")
+        if cls.__module__ == __name__ and f"{prefix}{unknown[0]}" in MOVED:
+            raise moved_error(f"{prefix}{unknown[0]}")
         raise ScenarioError(f"{prefix}{unknown[0]}: unknown key (allowed: {', '.join(sorted(names))})")
     kwargs = {}
     for name, value in raw.items():
@@ -640,12 +620,9 @@ def validate(s: Scenario) -> Scenario:
                 "in [0, 1) (a fraction), one value or one per joint", _shown(n.link_mass_uncertainty))
     pa = s.path
     check_field(pa.kind in PATH_KINDS, "path.kind", " or ".join(repr(k) for k in PATH_KINDS), pa.kind)
-    if pa.kind == "cosine":
-        check_field(pa.omega > 0, "path.omega", "> 0 rad/s", pa.omega)
-        check_field(len(pa.q0_deg) == len(pa.amplitude_deg), "path.amplitude_deg",
-                    f"a list of {len(pa.q0_deg)} values (one per joint, like path.q0_deg)", list(pa.amplitude_deg))
-    else:
-        _validate_waypoints(pa)
+    from vsc_robot.paths import check_spec
+
+    check_spec(pa, check_field, _read_path_file)  # each path kind's own checks (vsc_robot.paths)
     e = s.estimator
     check_field(e.kind in ESTIMATOR_KINDS, "estimator.kind", " or ".join(repr(k) for k in ESTIMATOR_KINDS), e.kind)
     # Bounds that keep the observer's arithmetic (alpha / eps^2, alpha1^2) finite, checked before any of it.
@@ -654,19 +631,6 @@ def validate(s: Scenario) -> Scenario:
     check_field(0 < e.alpha2 <= MAX_ALPHA, "estimator.alpha2", f"in (0, {MAX_ALPHA:g}]", e.alpha2)
     check_field(e.alpha1 ** 2 >= 4 * e.alpha2, "estimator.alpha2",
                 f"<= alpha1^2/4 = {e.alpha1 ** 2 / 4:g} (real observer roots)", e.alpha2)
-    check_field(e.cutoff_hz >= 0, "estimator.cutoff_hz", ">= 0 Hz (0 = the rule 1/(2 pi eps))", e.cutoff_hz)
-    check_field(all(x > 0 for x in e.levant_L), "estimator.levant_L", "> 0 rad/s^2 per joint (empty: the rule)",
-                list(e.levant_L))
-    check_field(e.levant_margin >= 0, "estimator.levant_margin", ">= 0", e.levant_margin)
-    check_field(e.eso_bandwidth >= 0, "estimator.eso_bandwidth", ">= 0 rad/s (0 = the rule sqrt(alpha2)/eps)",
-                e.eso_bandwidth)
-    check_field(all(x > 0 for x in e.kalman_accel_std), "estimator.kalman_accel_std",
-                "> 0 rad/s^2 per joint (empty: the rule)", list(e.kalman_accel_std))
-    a3 = e.ehgo_alpha
-    check_field(len(a3) == 3 and all(x > 0 for x in a3) and a3[0] * a3[1] > a3[2], "estimator.ehgo_alpha",
-                "3 values > 0 with alpha1 alpha2 > alpha3 (Hurwitz)", list(a3))
-    check_field(all(x > 0 for x in e.ehgo_sigma_max), "estimator.ehgo_sigma_max",
-                "> 0 rad/s^2 per joint (empty: the rule)", list(e.ehgo_sigma_max))
     check_field(e.init in ("e_hat0", "first_measurement"), "estimator.init", "'e_hat0' or 'first_measurement'",
                 e.init)
     if e.init == "first_measurement":
@@ -676,10 +640,6 @@ def validate(s: Scenario) -> Scenario:
     check_field(c.law in LAW_KINDS, "controller.law", " or ".join(repr(k) for k in LAW_KINDS), c.law)
     check_field(c.bandwidth > 0, "controller.bandwidth", "> 0 rad/s", c.bandwidth)
     check_field(c.damping_ratio > 0, "controller.damping_ratio", "> 0", c.damping_ratio)
-    check_field(all(x > 0 for x in c.st_k1), "controller.st_k1", "> 0 per joint (empty: the rule)", list(c.st_k1))
-    check_field(all(x >= 0 for x in c.st_k2), "controller.st_k2", ">= 0 per joint (empty: the rule)", list(c.st_k2))
-    check_field(c.st_reaching_time > 0, "controller.st_reaching_time", "> 0 s", c.st_reaching_time)
-    check_field(c.st_margin >= 0, "controller.st_margin", ">= 0", c.st_margin)
     check_field(all(m > 0 for m in c.surface_slope), "controller.surface_slope", "> 0 per joint", list(c.surface_slope))
     check_field(c.switching in ("sgn", "sat"), "controller.switching", "'sgn' or 'sat'", c.switching)
     check_field(c.mu > 0, "controller.mu", "> 0 rad/s", c.mu)
@@ -710,20 +670,7 @@ def validate(s: Scenario) -> Scenario:
     check_field(c.design_domain in ("limits", "region"), "controller.design_domain", "'limits' or 'region'",
            c.design_domain)
     check_field(c.design_margin >= 0, "controller.design_margin", ">= 0", c.design_margin)
-    check_field(all(x > 0 for x in c.rt_gain), "controller.rt_gain", "> 0 N m per joint (empty: the design)",
-                list(c.rt_gain))
-    check_field(all(x > 0 for x in c.rt_boundary_layer), "controller.rt_boundary_layer",
-                "> 0 rad/s per joint (empty: the design)", list(c.rt_boundary_layer))
-    check_field(c.rt_integral_gain >= 0, "controller.rt_integral_gain", ">= 0 1/s^2", c.rt_integral_gain)
-    check_field(c.rt_integral_limit >= 0, "controller.rt_integral_limit", ">= 0 rad/s", c.rt_integral_limit)
-    check_field(c.rt_friction_velocity > 0, "controller.rt_friction_velocity", "> 0 rad/s", c.rt_friction_velocity)
-    check_field(c.rt_loop_bandwidth >= 0, "controller.rt_loop_bandwidth", ">= 0 rad/s (0 = the rule)",
-                c.rt_loop_bandwidth)
-    check_field(c.rt_margin > 0, "controller.rt_margin", "> 0", c.rt_margin)
-    check_field(all(x > 0 for x in c.rt_cz), "controller.rt_cz", "> 0 rad per joint (empty: projection_cz)",
-                list(c.rt_cz))
-    check_field(all(x > 0 for x in c.rt_cs), "controller.rt_cs", "> 0 rad/s per joint (empty: projection_cs)",
-                list(c.rt_cs))
+    _check_tables(s)
     i = s.initial
     if isinstance(i.e_hat0, str):
         check_field(i.e_hat0 in ("zero", "matched"), "initial.e_hat0", "'zero', 'matched' or a list of 2n numbers",
@@ -754,6 +701,27 @@ def validate(s: Scenario) -> Scenario:
     return s
 
 
+def _check_tables(s: Scenario) -> None:
+    """Each ``[estimator.<kind>]`` / ``[controller.<law>]`` table the file gives, by its fields' own checks."""
+    from vsc_robot.parts import check_config
+
+    for section, spec in (("estimator", s.estimator), ("controller", s.controller)):
+        for kind, table in spec.config:
+            check_config(f"{section}.{kind}", table)
+
+
+def _table_per_joint(s: Scenario) -> dict[str, Vec]:
+    """Dotted name -> value of the tables' per-joint list fields that are given (non-empty)."""
+    out = {}
+    for section, spec in (("estimator", s.estimator), ("controller", s.controller)):
+        for kind, table in spec.config:
+            for f in dataclasses.fields(table):
+                value = getattr(table, f.name)
+                if f.metadata.get("per_joint") and isinstance(value, tuple) and value:
+                    out[f"{section}.{kind}.{f.name}"] = value
+    return out
+
+
 def _values(value: float | Vec) -> Vec:
     return value if isinstance(value, tuple) else (value,)
 
@@ -782,26 +750,15 @@ def validate_dims(s: Scenario, n_joints: int) -> None:
         check_field(not isinstance(value, tuple) or len(value) == n_joints, where,
                     f"one value or a list of {n_joints} values (one per joint)", _shown(value))
     c = s.controller
-    per_joint = {"controller.surface_slope": c.surface_slope}
-    if s.path.kind == "cosine":
-        per_joint.update({"path.q0_deg": s.path.q0_deg, "path.amplitude_deg": s.path.amplitude_deg})
-    elif not s.path.file:
-        for j, row in enumerate(s.path.waypoints_deg):
-            check_field(len(row) == n_joints, f"path.waypoints_deg[{j}]", f"a list of {n_joints} angles (one per "
-                        "joint), deg", list(row))
-    else:
-        _, w = _read_path_file(s.path)
-        check_field(w.shape[1] == n_joints, "path.file", f"a table of t and {n_joints} joint angles per row",
-                    s.path.file)
+    from vsc_robot.paths import check_dims
+
+    per_joint = {"controller.surface_slope": c.surface_slope,
+                 **check_dims(s.path, n_joints, check_field, _read_path_file)}
     optional = {
         "controller.beta": c.beta, "controller.rho_const": c.rho_const, "controller.sat_a_min": c.sat_a_min,
         "controller.sat_a_max": c.sat_a_max, "controller.sat_b_min": c.sat_b_min,
         "controller.sat_b_max": c.sat_b_max, "controller.gamma": c.gamma, "plant.torque_limit": s.plant.torque_limit,
-        "sensor.bias": s.sensor.bias, "estimator.levant_L": s.estimator.levant_L,
-        "estimator.kalman_accel_std": s.estimator.kalman_accel_std, "estimator.ehgo_sigma_max":
-        s.estimator.ehgo_sigma_max, "controller.st_k1": c.st_k1,
-        "controller.st_k2": c.st_k2, "controller.rt_gain": c.rt_gain,
-        "controller.rt_boundary_layer": c.rt_boundary_layer, "controller.rt_cz": c.rt_cz, "controller.rt_cs": c.rt_cs,
+        "sensor.bias": s.sensor.bias, **_table_per_joint(s),
     }
     for where, vals in list(per_joint.items()) + [(k, v) for k, v in optional.items() if v]:
         check_field(len(vals) == n_joints, where, f"a list of {n_joints} values (one per joint)", list(vals))
@@ -839,16 +796,16 @@ def apply_overrides(raw: dict[str, Any], overrides: dict[str, Any], root: type |
         cls: Any = root or Scenario
         node = out
         for k, part in enumerate(parts):
-            if cls is EstimatorSpec and k < len(parts) - 1 and plugin_module("estimator", part) is not None:
-                cls = plugin_module("estimator", part).Params  # --set estimator.<kind>.<field>: the kind's Params
+            section = _KIND_SECTIONS.get(cls.__name__) if cls in (EstimatorSpec, ControllerSpec) else None
+            if section and k < len(parts) - 1 and config_table(section, part) is not None:
+                cls = config_table(section, part)  # --set estimator.<kind>.<field>: the kind's Config
                 node = node.setdefault(part, {})
                 if not isinstance(node, dict):
                     raise ScenarioError(f"{'.'.join(parts[:k + 1])}: expected a table, got {node!r}")
                 continue
             names = {f.name: f for f in dataclasses.fields(cls)}
             if part not in names and (root or Scenario) is Scenario and dotted in MOVED:
-                raise ScenarioError(f"{dotted}: moved to {MOVED[dotted]} (the velocity estimator's parameters live "
-                                    "in [estimator])")
+                raise moved_error(dotted)
             if part not in names:
                 raise ScenarioError(f"{dotted}: unknown field '{part}' (allowed: {', '.join(sorted(names))})")
             tp = typing.get_type_hints(cls)[part]

@@ -26,14 +26,16 @@ METRIC_UNITS = {
 }
 
 #: Units of the scenario fields a sweep typically varies (README's scenario table).
+#: Units of the scenario's shared fields; a kind's own table fields (``estimator.<kind>.<field>``) declare theirs
+#: in the part's ``Config`` (:func:`vsc_robot.parts.param`), read by :func:`unit_of`.
 FIELD_UNITS = {
     "plant.payload": "kg", "plant.physics_dt": "s", "plant.gravity": "m/s^2", "plant.joint_damping": "N m s/rad",
     "plant.torque_limit": "N m", "plant.coulomb_friction": "N m", "plant.armature": "kg m^2",
     "actuator.time_constant": "s", "actuator.slew_limit": "N m/s", "nominal.payload": "kg",
     "nominal.payload_min": "kg", "nominal.payload_max": "kg", "path.q0_deg": "deg", "path.amplitude_deg": "deg",
-    "path.omega": "rad/s", "estimator.eps": "s", "controller.eps": "s", "estimator.cutoff_hz": "Hz",
-    "estimator.eso_bandwidth": "rad/s", "controller.bandwidth": "rad/s", "controller.mu": "rad/s",
-    "controller.control_dt": "s", "controller.surface_slope": "1/s", "controller.st_reaching_time": "s",
+    "path.omega": "rad/s", "estimator.eps": "s", "controller.eps": "s",
+    "controller.bandwidth": "rad/s", "controller.mu": "rad/s",
+    "controller.control_dt": "s", "controller.surface_slope": "1/s",
     "sensor.noise_std": "rad", "sensor.quantization": "rad", "sensor.bias": "rad", "sensor.delay": "s",
     "sim.duration": "s", "sim.window": "s", "sim.ultimate_start": "s", "sim.sigma_threshold": "rad/s",
     "sim.max_abs_velocity": "rad/s",
@@ -54,6 +56,12 @@ def unit_of(column: str, units: Mapping[str, str] | None = None) -> str:
         return table[column]
     if column in FIELD_UNITS:
         return FIELD_UNITS[column]
+    if column.startswith(("estimator.", "controller.")) and column.count(".") == 2:
+        from vsc_robot.kinds import field_units  # a kind's table field: its unit is the part's own metadata
+
+        unit = field_units().get(column)
+        if unit is not None:
+            return unit
     m = _JOINT_SUFFIX.match(column)
     if m and m["base"] in table:
         return table[m["base"]]

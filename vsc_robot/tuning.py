@@ -33,8 +33,6 @@ tau_0), along the path; :func:`vsc_robot.laws.super_twisting.payload_perturbatio
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from vsc_robot.laws import super_twisting
@@ -59,14 +57,14 @@ _ROBUST_DESIGNS: dict[tuple, object] = {}
 def robust_design(s, nominal, path):
     """:func:`vsc_robot.design.robust_torque_design`, memoized on what it reads (it is pure)."""
     from vsc_robot import design as design_mod
+    from vsc_robot.laws.robust_torque import table
+    from vsc_robot.kinds import estimator_module
     from vsc_robot.scenario_nominal import design_inputs
 
     c = s.controller
-    e = s.estimator  # the design reads only the estimator's lag (vsc_robot.design.loop_delay)
+    # The design reads the estimator only through its lag (vsc_robot.design.loop_delay).
     key = (design_inputs(s), s.plant.torque_limit, s.control_dt, s.sensor.delay, s.actuator.time_constant,
-           (e.kind, e.eps, e.alpha1, e.alpha2),
-           c.projection_cz, c.projection_cs, c.rt_cz, c.rt_cs, c.rt_integral_gain, c.rt_integral_limit, c.rt_friction_velocity,
-           c.rt_loop_bandwidth, c.rt_margin)
+           estimator_module(s.estimator.kind).lag(s), c.projection_cz, c.projection_cs, table(s))
     if key not in _ROBUST_DESIGNS:
         if len(_ROBUST_DESIGNS) >= 16:
             _ROBUST_DESIGNS.pop(next(iter(_ROBUST_DESIGNS)))
@@ -74,54 +72,67 @@ def robust_design(s, nominal, path):
     return _ROBUST_DESIGNS[key]
 
 
-def rt_region(s, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(c_z, c_s) per joint of the robust_torque law: ``rt_cz`` / ``rt_cs``, else projection_cz / projection_cs."""
-    c = s.controller
-    cz = np.asarray(c.rt_cz, float) if c.rt_cz else np.full(n, c.projection_cz)
-    cs = np.asarray(c.rt_cs, float) if c.rt_cs else np.full(n, c.projection_cs)
-    return cz, cs
+_DESIGNS: dict[tuple, object] = {}  # design_inputs -> Design: a sweep over eps or the true payload designs once
+_DESIGNS_MAX = 16
 
 
-def super_twisting_params(s, nominal, path) -> super_twisting.SuperTwistingParams:
-    """The super-twisting gains: the scenario's ``st_k1``/``st_k2`` where given, else the rule."""
-    c = s.controller
-    _, slope = payload_perturbation(s, nominal, path)
-    tuned = super_twisting.tune(slope, c.surface_slope, region_cs=c.region_cs, reaching_time=c.st_reaching_time,
-                                margin=c.st_margin, projection_cz=_projection(s, c.projection_cz),
-                                projection_cs=_projection(s, c.projection_cs))
-    k1 = c.st_k1 or tuned.k1
-    k2 = c.st_k2 or tuned.k2
-    return super_twisting.SuperTwistingParams(surface_slope=tuple(c.surface_slope), k1=tuple(np.broadcast_to(
-        np.asarray(k1, float), (len(c.surface_slope),))), k2=tuple(np.broadcast_to(np.asarray(k2, float),
-                                                                                     (len(c.surface_slope),))),
-        projection_cz=tuned.projection_cz, projection_cs=tuned.projection_cs)
+def computed_design(s, nominal, path):
+    """:func:`vsc_robot.design.design_for_scenario` (the thesis law's synthesis), memoized on
+    :func:`vsc_robot.scenario_nominal.design_inputs` (it is pure)."""
+    from vsc_robot import design as design_mod  # lazily: scipy's optimizers are imported only for a design
+    from vsc_robot.scenario_nominal import design_inputs
+
+    key = design_inputs(s)
+    if key not in _DESIGNS:
+        if len(_DESIGNS) >= _DESIGNS_MAX:
+            _DESIGNS.pop(next(iter(_DESIGNS)))
+        _DESIGNS[key] = design_mod.design_for_scenario(s, nominal, path)
+    return _DESIGNS[key]
 
 
-def _projection(s, bound: float) -> float:
-    return bound if s.controller.nominal_projection == "radial" else math.inf
-
-
-def error_accel_bound(s, nominal, path, design=None) -> np.ndarray:
+def error_accel_bound(s, nominal, path, law) -> np.ndarray:
     """A_i, rad/s^2, shape (n,): the error-acceleration bound of the module docstring for the scenario's law.
 
-    ``design`` is the oh1994 law's design numbers (:func:`vsc_robot.build.scenario_design`); the other
-    laws need none.
+    The law's part says what it can command (its module's ``accel_authority``, from its typed parameters
+    ``law``); the payload perturbation is added here, the same for every law.
     """
-    c = s.controller
+    from vsc_robot.kinds import law_module
+
     size, _ = payload_perturbation(s, nominal, path)
-    m = np.asarray(c.surface_slope, float)
-    cs, cz = c.region_cs, c.region_cz
-    if c.law == "oh1994":
-        if design is None:
-            raise ValueError("error_accel_bound: the oh1994 law's bound needs its design (build.scenario_design)")
-        authority = m * (cs + m * cz) + np.asarray(design.sat_b_max, float)
-    elif c.law == "robust_torque":
-        d = robust_design(s, nominal, path)
-        cz, cs = rt_region(s, len(m))
-        authority = m * (cs + m * cz) + c.rt_integral_gain * cz + d.boundary_layer * d.loop_bandwidth
-    elif c.law == "super_twisting":
-        authority = m * (cs + m * cz) + np.asarray(super_twisting_params(s, nominal, path).k1, float) * math.sqrt(cs)
-    else:
-        w, z = c.bandwidth, c.damping_ratio
-        authority = w * w * cz + 2.0 * z * w * (cs + m * cz)
-    return authority + 2.0 * size
+    rules = Rules(s, nominal, path, law)
+    return law_module(s.controller.law).accel_authority(s, law, rules) + 2.0 * size
+
+
+class Rules:
+    """What a part's ``from_config`` may ask while it applies its stated rule: the designs and bounds above,
+    for one scenario, its nominal model and its path (the part modules sit below this module: they are handed
+    it and never import it).
+
+    Attributes:
+        s: The scenario.
+        nominal: Its nominal model.
+        path: Its desired path.
+        law: The law's typed parameters (an estimator's rule reads them; None while the law itself is built).
+    """
+
+    def __init__(self, s, nominal, path, law=None):
+        self.s, self.nominal, self.path, self.law = s, nominal, path, law
+
+    def payload_perturbation(self) -> tuple[np.ndarray, np.ndarray]:
+        """(max |z*_i|, max |dz*_i/dt|): :func:`payload_perturbation`."""
+        return payload_perturbation(self.s, self.nominal, self.path)
+
+    def error_accel_bound(self) -> np.ndarray:
+        """A_i under the scenario's law (its parameters :attr:`law`), rad/s^2: :func:`error_accel_bound`."""
+        if self.law is None:
+            raise ValueError("Rules.error_accel_bound: the law's parameters are not known yet (an estimator's rule "
+                             "reads them; build the law first)")
+        return error_accel_bound(self.s, self.nominal, self.path, self.law)
+
+    def robust_design(self):
+        """:func:`vsc_robot.design.robust_torque_design`, memoized (:func:`robust_design`)."""
+        return robust_design(self.s, self.nominal, self.path)
+
+    def thesis_design(self):
+        """:func:`vsc_robot.design.design_for_scenario`, memoized (:func:`computed_design`)."""
+        return computed_design(self.s, self.nominal, self.path)

@@ -41,6 +41,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from vsc_robot.layout import rows
+from vsc_robot.parts import param
 
 ROWS = rows("EhgoRows", "e1_hat", "e2_hat", "sigma_hat", "e1_prev", "sigma_max")
 SIGNALS: tuple[str, ...] = ("sigma_hat",)
@@ -175,3 +176,58 @@ def tune(eps: float, error_accel: np.ndarray, alpha=(3.0, 3.0, 1.0), model_input
     a = np.atleast_1d(np.asarray(error_accel, float))
     return EhgoParams(eps=float(eps), alpha=tuple(float(x) for x in alpha), sigma_max=tuple(float(x) for x in a),
                       model_input=model_input)
+
+
+# --------------------------------------------------------------------------- configuration and properties
+
+
+def _hurwitz(a) -> bool:
+    return len(a) == 3 and all(x > 0 for x in a) and a[0] * a[1] > a[2]
+
+
+@dataclass(frozen=True)
+class Config:
+    """The ``[estimator.ehgo]`` table (eps and model_input are ``[estimator]``'s, shared with high_gain).
+
+    Attributes:
+        alpha: (alpha1, alpha2, alpha3), s^3 + alpha1 s^2 + alpha2 s + alpha3 Hurwitz (default (3, 3, 1): all
+            poles at -1/eps).
+        sigma_max: Saturation level of the extended state per joint, rad/s^2 (> 0); empty = the rule (the
+            error-acceleration bound of :mod:`vsc_robot.tuning`).
+    """
+
+    alpha: tuple[float, ...] = param((3.0, 3.0, 1.0), allowed="3 values > 0 with alpha1 alpha2 > alpha3 (Hurwitz)",
+                                     ok=_hurwitz, whole=True)
+    sigma_max: tuple[float, ...] = param((), unit="rad/s^2", allowed="> 0 rad/s^2 per joint (empty: the rule)",
+                                         ok=lambda x: x > 0, per_joint=True)
+
+
+def from_config(config: Config, s, nominal, path, rules) -> EhgoParams:
+    """The given saturation levels, else the rule :func:`tune`."""
+    e = s.estimator
+    if config.sigma_max:
+        return EhgoParams(eps=e.eps, alpha=tuple(config.alpha), sigma_max=tuple(config.sigma_max),
+                          model_input=e.model_input)
+    return tune(e.eps, rules.error_accel_bound(), alpha=tuple(config.alpha), model_input=e.model_input)
+
+
+def lag(s) -> float:
+    """The designs' lag of the velocity estimate, s: alpha1 eps / alpha2 with ``[estimator]``'s alpha1, alpha2, as
+    for the high-gain observer (the designs read the shared fields)."""
+    e = s.estimator
+    return e.alpha1 * e.eps / e.alpha2
+
+
+def tuned_fields(params: EhgoParams, n: int) -> dict:
+    """The table fields that pin ``params`` (the benchmark's frozen protocol)."""
+    return {"estimator.ehgo.sigma_max": [float(x) for x in np.broadcast_to(np.asarray(params.sigma_max, float),
+                                                                           (n,))]}
+
+
+def at_bandwidth(w: float, frozen: dict, s) -> dict:
+    """The principal parameter at bandwidth ``w`` rad/s: eps = 1 / w (every pole at -w for the default alpha)."""
+    return {"estimator.eps": 1.0 / w}
+
+
+#: The shared ``[estimator]`` fields this kind reads (its parameters as the benchmark's tables show them).
+SHARED_FIELDS = ("eps", "model_input")

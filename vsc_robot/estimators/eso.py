@@ -38,6 +38,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from vsc_robot.layout import rows
+from vsc_robot.parts import param
 
 ROWS = rows("EsoRows", "x1", "x2", "x3", "e1_prev")
 SIGNALS: tuple[str, ...] = ("x3",)  # lumped-uncertainty estimate, rad/s^2
@@ -155,3 +156,39 @@ def tune(eps: float, alpha1: float = 2.0, alpha2: float = 1.0) -> EsoParams:
     if not (eps > 0 and alpha1 > 0 and alpha2 > 0):
         raise ValueError(f"eso.tune: eps, alpha1, alpha2 must be > 0 (got {eps!r}, {alpha1!r}, {alpha2!r})")
     return EsoParams(bandwidth=math.sqrt(alpha2) / eps)
+
+
+# --------------------------------------------------------------------------- configuration and properties
+
+
+@dataclass(frozen=True)
+class Config:
+    """The ``[estimator.eso]`` table.
+
+    Attributes:
+        bandwidth: Observer bandwidth omega0, rad/s (>= 0); 0 = the rule sqrt(alpha2) / eps (:func:`tune`).
+    """
+
+    bandwidth: float = param(0.0, unit="rad/s", allowed=">= 0 rad/s (0 = the rule sqrt(alpha2)/eps)",
+                             ok=lambda x: x >= 0)
+
+
+def from_config(config: Config, s, nominal, path, rules) -> EsoParams:
+    """The given bandwidth, else the rule."""
+    e = s.estimator
+    return EsoParams(bandwidth=config.bandwidth) if config.bandwidth else tune(e.eps, e.alpha1, e.alpha2)
+
+
+def lag(s) -> float:
+    """The designs' lag of the velocity estimate, s: 2 eps."""
+    return 2.0 * s.estimator.eps
+
+
+def tuned_fields(params: EsoParams, n: int) -> dict:
+    """The table fields that pin ``params`` (the benchmark's frozen protocol)."""
+    return {"estimator.eso.bandwidth": float(params.bandwidth)}
+
+
+def at_bandwidth(w: float, frozen: dict, s) -> dict:
+    """The principal parameter at bandwidth ``w`` rad/s: omega0 = w."""
+    return {"estimator.eso.bandwidth": w}

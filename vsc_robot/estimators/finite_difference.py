@@ -20,6 +20,7 @@ import numba
 import numpy as np
 
 from vsc_robot.layout import rows
+from vsc_robot.parts import param
 
 ROWS = rows("FiniteDifferenceRows", "q_prev", "qd_filtered", "e2_hat0", "gain", "inv_h")
 SIGNALS: tuple[str, ...] = ()
@@ -64,3 +65,39 @@ def update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
         st[ROWS.q_prev, i] = q_meas[i]
         e1_hat[i] = q_meas[i] - theta_d[i]
         e2_hat[i] = st[ROWS.qd_filtered, i] - theta_d_dot[i]
+
+
+# --------------------------------------------------------------------------- configuration and properties
+
+
+@dataclass(frozen=True)
+class Config:
+    """The ``[estimator.finite_difference]`` table.
+
+    Attributes:
+        cutoff_hz: Low-pass cutoff f_c, Hz (>= 0); 0 = the rule f_c = 1 / (2 pi eps), the high-gain
+            observer's bandwidth (eps = ``estimator.eps``).
+    """
+
+    cutoff_hz: float = param(0.0, unit="Hz", allowed=">= 0 Hz (0 = the rule 1/(2 pi eps))", ok=lambda x: x >= 0)
+
+
+def from_config(config: Config, s, nominal, path, rules) -> FiniteDifferenceParams:
+    """The parameters to run with: the given cutoff, else the rule (:class:`Config`)."""
+    return FiniteDifferenceParams(cutoff_hz=config.cutoff_hz or 1.0 / (2.0 * math.pi * s.estimator.eps))
+
+
+def lag(s) -> float:
+    """The low-frequency lag of the velocity estimate, s: about 2 eps (the filter's 1 / (2 pi f_c) at the rule,
+    plus half a difference step), the value the designs' loop delay uses for every estimator but the high-gain ones."""
+    return 2.0 * s.estimator.eps
+
+
+def tuned_fields(params: FiniteDifferenceParams, n: int) -> dict:
+    """The table fields that pin ``params`` (the benchmark's frozen protocol)."""
+    return {"estimator.finite_difference.cutoff_hz": float(params.cutoff_hz)}
+
+
+def at_bandwidth(w: float, frozen: dict, s) -> dict:
+    """The principal parameter at bandwidth ``w`` rad/s (the benchmark's tuned protocol): f_c = w / (2 pi)."""
+    return {"estimator.finite_difference.cutoff_hz": w / (2.0 * math.pi)}

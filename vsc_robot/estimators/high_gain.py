@@ -18,6 +18,7 @@ unlike forward Euler, which is unstable for h / eps > ~1.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
@@ -92,3 +93,63 @@ def update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
         st[ROWS.e1_prev, i] = st[ROWS.e1_now, i]
         e1_hat[i] = st[ROWS.e1_hat, i]
         e2_hat[i] = st[ROWS.e2_hat, i]
+
+
+# --------------------------------------------------------------------------- configuration and properties
+
+
+@dataclass(frozen=True)
+class Config:
+    """The ``[estimator.high_gain]`` table: empty. The observer's eps, alpha1, alpha2 and model_input are
+    ``[estimator]``'s own fields (the thesis' observer defines them; other kinds' rules and the designs read them)."""
+
+
+def from_config(config: Config, s, nominal, path, rules) -> HighGainParams:
+    """The observer of ``[estimator]``'s eps, alpha1, alpha2, model_input."""
+    e = s.estimator
+    if e.model_input:  # the thesis' observer, built exactly as before the option existed
+        return HighGainParams(eps=e.eps, alpha1=e.alpha1, alpha2=e.alpha2)
+    return HighGainParams(eps=e.eps, alpha1=e.alpha1, alpha2=e.alpha2, model_input=False)
+
+
+def lag(s) -> float:
+    """The low-frequency lag of the velocity estimate, s: alpha1 eps / alpha2 (the transfer from e2 to e2_hat is
+    alpha2 / (eps^2 p^2 + alpha1 eps p + alpha2))."""
+    e = s.estimator
+    return e.alpha1 * e.eps / e.alpha2
+
+
+def peaking_time(s) -> float:
+    """When the observer's peaking has decayed, s: 10 eps ln(1 / eps) (eps capped at 0.5 s in the log); the
+    "late" estimation-error metric starts there. Only an estimator that peaks in eps defines this (the advisor
+    sweeps eps of such an estimator)."""
+    eps = s.estimator.eps
+    return 10 * eps * math.log(1 / min(eps, 0.5))
+
+
+#: How :func:`peaking_time` is written in the printed summaries.
+PEAKING_RULE = "10 eps ln 1/eps"
+
+
+def run_label(s) -> str:
+    """What the run summary's head line adds for this estimator."""
+    return f", eps={s.estimator.eps:g} s"
+
+
+def metrics_fields(s) -> dict:
+    """Identification fields the run's metrics carry for this estimator."""
+    return {"eps": s.estimator.eps}
+
+
+def tuned_fields(params: HighGainParams, n: int) -> dict:
+    """No field is set by a rule (eps is the scenario's)."""
+    return {}
+
+
+def at_bandwidth(w: float, frozen: dict, s) -> dict:
+    """The principal parameter at bandwidth ``w`` rad/s: eps = sqrt(alpha2) / w (the poles' geometric mean)."""
+    return {"estimator.eps": math.sqrt(s.estimator.alpha2) / w}
+
+
+#: The shared ``[estimator]`` fields this kind reads (its parameters as the benchmark's tables show them).
+SHARED_FIELDS = ("eps", "model_input")

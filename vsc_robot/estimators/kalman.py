@@ -42,6 +42,7 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from vsc_robot.layout import rows
+from vsc_robot.parts import param
 
 ROWS = rows("KalmanRows", "e1_hat", "e2_hat", "gain_pos", "gain_vel", "h")
 SIGNALS: tuple[str, ...] = ()
@@ -171,3 +172,49 @@ def tune(error_accel: np.ndarray, meas_var: float = 0.0) -> KalmanParams:
     """
     a = np.atleast_1d(np.asarray(error_accel, float))
     return KalmanParams(accel_std=tuple(float(x) for x in a), meas_var=float(meas_var))
+
+
+# --------------------------------------------------------------------------- configuration and properties
+
+
+@dataclass(frozen=True)
+class Config:
+    """The ``[estimator.kalman]`` table.
+
+    Attributes:
+        accel_std: Process noise sigma_a per joint, rad/s^2 (> 0); empty = the rule :func:`tune`.
+        meas_var: Measurement variance R, rad^2 (>= 0); < 0 (the default) = the judged sensor's datasheet,
+            noise_std^2 + quantization^2 / 12 (the benchmark's frozen protocol sets it from the tuning
+            condition instead).
+    """
+
+    accel_std: tuple[float, ...] = param((), unit="rad/s^2", allowed="> 0 rad/s^2 per joint (empty: the rule)",
+                                         ok=lambda x: x > 0, per_joint=True)
+    meas_var: float = param(-1.0, unit="rad^2")
+
+
+def from_config(config: Config, s, nominal, path, rules) -> KalmanParams:
+    """The given values, else the rule and the sensor's datasheet variance."""
+    r = (measurement_variance(s.sensor.noise_std, s.sensor.quantization) if config.meas_var < 0
+         else config.meas_var)
+    if config.accel_std:
+        return KalmanParams(accel_std=tuple(config.accel_std), meas_var=r)
+    return tune(rules.error_accel_bound(), meas_var=r)
+
+
+def lag(s) -> float:
+    """The designs' lag of the velocity estimate, s: 2 eps."""
+    return 2.0 * s.estimator.eps
+
+
+def tuned_fields(params: KalmanParams, n: int) -> dict:
+    """The table fields that pin ``params`` (the benchmark's frozen protocol); R is the tuning condition's."""
+    return {"estimator.kalman.accel_std": [float(x) for x in np.broadcast_to(np.asarray(params.accel_std, float),
+                                                                             (n,))],
+            "estimator.kalman.meas_var": float(params.meas_var)}
+
+
+def at_bandwidth(w: float, frozen: dict, s) -> dict:
+    """The principal parameter at bandwidth ``w`` rad/s: R = (max sigma_a / w^2)^2 (the filter's bandwidth
+    grows like (sigma_a^2 / R)^(1/4))."""
+    return {"estimator.kalman.meas_var": (max(frozen["estimator.kalman.accel_std"]) / (w * w)) ** 2}

@@ -57,6 +57,7 @@ import numba
 import numpy as np
 
 from vsc_robot.layout import rows
+from vsc_robot.parts import param
 
 ROWS = rows("LevantRows", "z0", "z1", "xi", "h", "a", "b", "c")
 SIGNALS: tuple[str, ...] = ("xi",)  # the selected sign: |xi| < 1 in the discrete sliding set
@@ -170,3 +171,47 @@ def tune(error_accel: np.ndarray, *, margin: float = 0.25) -> LevantParams:
     if not margin >= 0:
         raise ValueError(f"margin: must be >= 0 (got {margin!r})")
     return LevantParams(L=tuple(float(x) for x in (1.0 + margin) * a))
+
+
+# --------------------------------------------------------------------------- configuration and properties
+
+
+@dataclass(frozen=True)
+class Config:
+    """The ``[estimator.levant]`` table.
+
+    Attributes:
+        L: Bound L_i on |e1_i''|, rad/s^2 (> 0), one per joint; empty = the rule :func:`tune`.
+        margin: The rule's margin, L = (1 + margin) A (>= 0).
+    """
+
+    L: tuple[float, ...] = param((), unit="rad/s^2", allowed="> 0 rad/s^2 per joint (empty: the rule)",
+                                 ok=lambda x: x > 0, per_joint=True)
+    margin: float = param(0.25, allowed=">= 0", ok=lambda x: x >= 0)
+
+
+def from_config(config: Config, s, nominal, path, rules) -> LevantParams:
+    """The given L, else the rule on the error-acceleration bound of :mod:`vsc_robot.tuning` (``rules``: a
+    :class:`vsc_robot.tuning.Rules`, which knows the law's typed parameters)."""
+    if config.L:
+        return LevantParams(L=tuple(config.L))
+    return tune(rules.error_accel_bound(), margin=config.margin)
+
+
+def lag(s) -> float:
+    """The designs' lag of the velocity estimate, s: 2 eps (the differentiator converges in finite time; the
+    rule's scale)."""
+    return 2.0 * s.estimator.eps
+
+
+def tuned_fields(params: LevantParams, n: int) -> dict:
+    """The table fields that pin ``params`` (the benchmark's frozen protocol)."""
+    return {"estimator.levant.L": [float(x) for x in np.broadcast_to(np.asarray(params.L, float), (n,))]}
+
+
+def at_bandwidth(w: float, frozen: dict, s) -> dict:
+    """The principal parameter at bandwidth ``w`` rad/s: L scales like a bandwidth squared from the frozen L,
+    whose bandwidth is the rule's sqrt(alpha2) / eps."""
+    e = s.estimator
+    w_rule = math.sqrt(e.alpha2) / e.eps
+    return {"estimator.levant.L": [x * (w / w_rule) ** 2 for x in frozen["estimator.levant.L"]]}

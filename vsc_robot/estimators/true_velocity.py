@@ -47,3 +47,19 @@ def update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, e1_hat, e2_hat):
     for i in range(q_meas.shape[0]):
         e1_hat[i] = q_meas[i] - theta_d[i]
         e2_hat[i] = qd_true[i] - theta_d_dot[i]
+
+
+# --------------------------------------------------------------------------- configuration and properties
+
+#: The estimator has no configuration table (it has no parameters).
+Config = None
+
+
+def from_config(config, s, nominal, path, rules) -> TrueVelocityParams:
+    """No parameters."""
+    return TrueVelocityParams()
+
+
+def lag(s) -> float:
+    """No lag: the velocity is the plant's."""
+    return 0.0

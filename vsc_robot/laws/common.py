@@ -85,6 +85,13 @@ class SecondOrderGainRule:
     damping_ratio: float = 1.0
 
 
+def error_time_constant_of(bandwidth: float, damping_ratio: float) -> float:
+    """The slowest time constant of e1'' + 2 zeta w e1' + w^2 e1 = 0, s: 1 / (w (zeta - sqrt(zeta^2 - 1))) for
+    zeta >= 1 (the repeated pole w at zeta = 1), 1 / (w zeta) below."""
+    z, w = damping_ratio, bandwidth
+    return 1.0 / (w * (z - math.sqrt(z * z - 1.0)) if z >= 1.0 else w * z)
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def mass_times_plus(h0, w, base, tau_max, tau):
     """tau_i = sat[-L_i, L_i](base_i + [H0 w]_i) (H0 symmetric: its upper triangle read both ways).

@@ -15,11 +15,15 @@ reaches the plant (the peaking the thesis' globally bounded law is built to avoi
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numba
 import numpy as np
 
-from vsc_robot.laws.common import SecondOrderGainRule, cholesky_upper, mass_times_plus, model_input
+from vsc_robot.laws.common import (SecondOrderGainRule, cholesky_upper, error_time_constant_of, mass_times_plus,
+                                   model_input)
 from vsc_robot.layout import rows
+
 
 ROWS = rows("ComputedTorqueRows", "kp", "kd", "tau_max", "u", "scratch_a", "scratch_b")
 SIGNALS = ("u",)
@@ -67,3 +71,42 @@ def command(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, 
     else:
         for i in range(n):
             d_model[i] = u[i] - theta_d_ddot[i]  # H0^-1 (tau - nle) = u exactly, up to rounding
+
+
+# --------------------------------------------------------------------------- configuration and properties
+
+
+@dataclass(frozen=True)
+class Config:
+    """The law's table: empty. Its gain rule's omega_n and zeta are ``[controller]``'s ``bandwidth`` and
+    ``damping_ratio`` (shared with the other linear law)."""
+
+
+#: Not a sliding-mode law: no reaching phase.
+SLIDING = False
+
+
+def from_config(config: Config, s, nominal, path, rules) -> SecondOrderGainRule:
+    """The gain rule of ``[controller]``'s bandwidth and damping_ratio."""
+    c = s.controller
+    return SecondOrderGainRule(bandwidth=c.bandwidth, damping_ratio=c.damping_ratio)
+
+
+def accel_authority(s, params: SecondOrderGainRule, rules) -> np.ndarray:
+    """The error acceleration this law can command in the region of interest, rad/s^2, shape (n,):
+    omega_n^2 c_z + 2 zeta omega_n (c_s + m c_z)."""
+    c = s.controller
+    m = np.asarray(c.surface_slope, float)
+    w, z = params.bandwidth, params.damping_ratio
+    return w * w * c.region_cz + 2.0 * z * w * (c.region_cs + m * c.region_cz)
+
+
+def error_time_constant(s) -> float:
+    """e1'' + 2 zeta w e1' + w^2 e1 = 0: the slowest pole's time constant, s (w (zeta - sqrt(zeta^2 - 1)) for
+    zeta >= 1, w zeta below)."""
+    return error_time_constant_of(s.controller.bandwidth, s.controller.damping_ratio)
+
+
+def repeated_pole(s) -> bool:
+    """The error dynamics have a repeated pole (zeta = 1)."""
+    return abs(s.controller.damping_ratio - 1.0) < 1e-12

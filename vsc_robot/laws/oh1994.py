@@ -207,3 +207,106 @@ def command(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, 
         cholesky_solve(chol, tau, tmp)
         for i in range(n):
             d_model[i] = -theta_d_ddot[i] + f01[i] + f02[i] + tmp[i]
+
+
+# --------------------------------------------------------------------------- configuration and properties
+
+#: The design numbers a scenario may give (``controller.<field>``, flat: the thesis' law is the default law and
+#: its numbers are the ones every figure of the thesis names); the rest are computed by :mod:`vsc_robot.design`.
+DESIGN_FIELDS = ("beta", "rho_const", "rho_quad", "sat_a_min", "sat_a_max", "sat_b_min", "sat_b_max")
+
+
+@dataclass(frozen=True)
+class Config:
+    """The ``[controller.oh1994]`` table: empty. The law's switching, mu, design numbers (:data:`DESIGN_FIELDS`),
+    regions and design options are ``[controller]``'s own fields."""
+
+
+#: A sliding-mode law: the ultimate window waits for the reaching phase.
+SLIDING = True
+#: The law has a design (``vsc-robot design`` prints it; :func:`design_of` reads it off the parameters).
+HAS_DESIGN = True
+
+def scenario_design(s, rules) -> Ch4Design:
+    """The design numbers: from the scenario where given, else computed (``rules.thesis_design()``:
+    :func:`vsc_robot.design.design_for_scenario`, memoized)."""
+    c = s.controller
+    given = {k: getattr(c, k) for k in DESIGN_FIELDS}
+    if not all(given.values()):
+        computed = rules.thesis_design()
+        fields = {k: (np.asarray(v, float) if v else getattr(computed, k)) for k, v in given.items()}
+    else:
+        fields = {k: np.asarray(v, float) for k, v in given.items()}
+    return Ch4Design(surface_slope=np.asarray(c.surface_slope, float), projection_cs=c.projection_cs,
+                     projection_cz=c.projection_cz, region_norm=c.region_norm, projection=c.nominal_projection,
+                     **fields)
+
+
+def from_config(config: Config, s, nominal, path, rules) -> Oh1994Params:
+    """The law with the scenario's design numbers, computed where the scenario leaves them."""
+    c = s.controller
+    return Oh1994Params(design=scenario_design(s, rules), switching=c.switching, mu=c.mu)
+
+
+def design_of(params: Oh1994Params) -> Ch4Design:
+    """The design the parameters carry."""
+    return params.design
+
+
+def with_design(params: Oh1994Params, design: Ch4Design) -> Oh1994Params:
+    """The same law with other design numbers."""
+    import dataclasses
+
+    return dataclasses.replace(params, design=design)
+
+
+def accel_authority(s, params: Oh1994Params, rules) -> np.ndarray:
+    """The error acceleration this law can command in the region of interest, rad/s^2, shape (n,):
+    m (c_s + m c_z) + Sb_max."""
+    c = s.controller
+    m = np.asarray(c.surface_slope, float)
+    return m * (c.region_cs + m * c.region_cz) + np.asarray(params.design.sat_b_max, float)
+
+
+def error_time_constant(s) -> float:
+    """On sigma = m e1 + e2 = 0, e1' = -m e1: 1 / min m, s."""
+    return 1.0 / min(s.controller.surface_slope)
+
+
+def run_label(s) -> str:
+    """What the run summary's head line adds for this law."""
+    c = s.controller
+    return f", switching={c.switching}" + (f" mu={c.mu:g} rad/s" if c.switching == "sat" else "")
+
+
+def metrics_fields(s) -> dict:
+    """Identification fields the run's metrics carry for this law."""
+    c = s.controller
+    return {"mu": c.mu if c.switching == "sat" else None, "switching": c.switching}
+
+
+def boundary_layer_field(s) -> str | None:
+    """The dotted field of the law's boundary layer when it has one (the continuous law), else None."""
+    return "controller.mu" if s.controller.switching == "sat" else None
+
+
+def design_source(s) -> str:
+    """Where the law's numbers of a run come from: the scenario's ``controller.*`` or the design module."""
+    from vsc_robot import tables
+
+    given = [k for k in DESIGN_FIELDS if getattr(s.controller, k)]
+    if len(given) == len(DESIGN_FIELDS):
+        return f"design: scenario's numbers (controller.beta = {tables.vector(s.controller.beta)}, rho_*, sat_*)"
+    if not given:
+        return "design: computed from the nominal model (vsc-robot design prints it)"
+    missing = [k for k in DESIGN_FIELDS if k not in given]
+    return f"design: scenario's {', '.join(given)}; computed {', '.join(missing)} (vsc-robot design prints them)"
+
+
+def tuned_fields(params: Oh1994Params, n: int) -> dict:
+    """The scenario fields that pin the design (the benchmark's frozen protocol)."""
+    d = params.design
+    out = {f"controller.{k}": [float(x) for x in getattr(d, k)]
+           for k in ("beta", "rho_const", "sat_a_min", "sat_a_max", "sat_b_min", "sat_b_max")}
+    out["controller.rho_quad"] = [[float(x) for x in row] for row in np.atleast_2d(d.rho_quad)]
+    return out

@@ -55,6 +55,7 @@ import numpy as np
 
 from vsc_robot.laws.common import cholesky_solve, cholesky_upper, mass_times_plus
 from vsc_robot.layout import rows
+from vsc_robot.parts import own_table, param
 
 # Logged rows first (consecutive), then parameters, then scratch.
 ROWS = rows("RobustTorqueRows",
@@ -179,3 +180,108 @@ def command(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, 
                 lim = st[ROWS.z_lim, i] / ki
                 z = st[ROWS.z, i] + st[ROWS.h, i] * st[ROWS.e1p, i]
                 st[ROWS.z, i] = min(max(z, -lim), lim)
+
+
+# --------------------------------------------------------------------------- configuration and properties
+
+
+@dataclass(frozen=True)
+class Config:
+    """The ``[controller.robust_torque]`` table (Lambda is ``[controller]``'s ``surface_slope``).
+
+    Attributes:
+        gain: Robust torque k_i per joint, N m (> 0); empty = the design
+            (:func:`vsc_robot.design.robust_torque_design`: (1 + margin) times the bound on the torque
+            mismatch over the region).
+        boundary_layer: phi_i per joint, rad/s (> 0); empty = the design (k_i / G_i, G_i the loop's gain rule).
+        integral_gain: k_I of s = e2 + Lambda e1 + k_I z, 1/s^2 (>= 0; 0 = no integral).
+        integral_limit: Bound on |k_I z|, rad/s (>= 0).
+        friction_velocity: v_s of the smooth Coulomb term tanh(theta_d' / v_s), rad/s (> 0).
+        loop_bandwidth: The gain rule's velocity-loop bandwidth w_v, rad/s (>= 0; 0 = the rule
+            w_v = (pi / 4) / tau_loop from the loop's delays, see the design).
+        margin: Relative margin of k over the mismatch bound (> 0).
+        cz: Per-joint bound c_z,i of the projected e1 (and of the design's region), rad (> 0); empty =
+            ``controller.projection_cz`` for every joint.
+        cs: Per-joint bound c_s,i of the projected s, rad/s (> 0); empty = ``controller.projection_cs``.
+    """
+
+    gain: tuple[float, ...] = param((), unit="N m", allowed="> 0 N m per joint (empty: the design)",
+                                    ok=lambda x: x > 0, per_joint=True)
+    boundary_layer: tuple[float, ...] = param((), unit="rad/s", allowed="> 0 rad/s per joint (empty: the design)",
+                                              ok=lambda x: x > 0, per_joint=True)
+    integral_gain: float = param(0.0, unit="1/s^2", allowed=">= 0 1/s^2", ok=lambda x: x >= 0)
+    integral_limit: float = param(0.0, unit="rad/s", allowed=">= 0 rad/s", ok=lambda x: x >= 0)
+    friction_velocity: float = param(0.02, unit="rad/s", allowed="> 0 rad/s", ok=lambda x: x > 0)
+    loop_bandwidth: float = param(0.0, unit="rad/s", allowed=">= 0 rad/s (0 = the rule)", ok=lambda x: x >= 0)
+    margin: float = param(0.25, allowed="> 0", ok=lambda x: x > 0)
+    cz: tuple[float, ...] = param((), unit="rad", allowed="> 0 rad per joint (empty: projection_cz)",
+                                  ok=lambda x: x > 0, per_joint=True)
+    cs: tuple[float, ...] = param((), unit="rad/s", allowed="> 0 rad/s per joint (empty: projection_cs)",
+                                  ok=lambda x: x > 0, per_joint=True)
+
+
+#: A sliding-mode law (on s = 0): the ultimate window waits for the reaching phase.
+SLIDING = True
+
+
+def table(s) -> Config:
+    """The scenario's ``[controller.robust_torque]`` table (its defaults when the file gives none)."""
+    return own_table(s, _this())
+
+
+def _this():
+    import sys
+
+    return sys.modules[__name__]
+
+
+def region(s, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(c_z, c_s) per joint: the table's ``cz`` / ``cs``, else ``controller.projection_cz`` / ``projection_cs``."""
+    c, t = s.controller, table(s)
+    cz = np.asarray(t.cz, float) if t.cz else np.full(n, float(c.projection_cz))
+    cs = np.asarray(t.cs, float) if t.cs else np.full(n, float(c.projection_cs))
+    return cz, cs
+
+
+def from_config(config: Config, s, nominal, path, rules) -> RobustTorqueParams:
+    """The law's parameters: the table's gain / boundary_layer where given, else the design
+    (``rules.robust_design()``, :class:`vsc_robot.tuning.Rules`)."""
+    c, n = s.controller, nominal.n_joints
+    if config.gain and config.boundary_layer:
+        gain, phi = np.asarray(config.gain, float), np.asarray(config.boundary_layer, float)
+    else:
+        d = rules.robust_design()
+        gain = np.asarray(config.gain, float) if config.gain else d.gain
+        phi = np.asarray(config.boundary_layer, float) if config.boundary_layer else gain / d.loop_gain
+    nm = s.nominal
+    cz, cs = region(s, n)
+    return RobustTorqueParams(
+        surface_slope=tuple(float(x) for x in c.surface_slope), gain=tuple(float(x) for x in gain),
+        boundary_layer=tuple(float(x) for x in phi), integral_gain=config.integral_gain,
+        integral_limit=config.integral_limit, projection_cz=tuple(cz), projection_cs=tuple(cs),
+        coulomb0=_per_joint_tuple(nm.coulomb_friction, n), viscous0=_per_joint_tuple(nm.viscous_friction, n),
+        friction_velocity=config.friction_velocity)
+
+
+def _per_joint_tuple(value, n: int) -> tuple[float, ...]:
+    """A field given as one value or one per joint, as n values."""
+    return tuple(float(v) for v in value) if isinstance(value, tuple) else (float(value),) * n
+
+
+def accel_authority(s, params: RobustTorqueParams, rules) -> np.ndarray:
+    """The error acceleration this law can command in its region, rad/s^2, shape (n,):
+    Lambda (c_s + Lambda c_z) + k_I c_z + phi w_v (k / H_ii,min = phi w_v, the design's robust acceleration)."""
+    m = np.asarray(s.controller.surface_slope, float)
+    d = rules.robust_design()
+    cz, cs = region(s, len(m))
+    return m * (cs + m * cz) + table(s).integral_gain * cz + d.boundary_layer * d.loop_bandwidth
+
+
+def error_time_constant(s) -> float:
+    """On s = 0: e1'' + Lambda e1' + k_I e1 = 0, the slowest root's time constant, s."""
+    lam, ki = min(s.controller.surface_slope), table(s).integral_gain
+    return 1.0 / (lam if ki <= 0 else (lam - math.sqrt(max(lam * lam - 4 * ki, 0.0))) / 2.0)
+
+
+#: The law has its own robust design, certified by ``vsc-robot certify`` (``vsc-robot design`` reports it).
+CERTIFIED_DESIGN = True

@@ -75,6 +75,7 @@ import numpy as np
 
 from vsc_robot.laws.common import cholesky_solve, cholesky_upper, mass_times_plus
 from vsc_robot.layout import rows
+from vsc_robot.parts import own_table, param
 
 # Logged rows first (consecutive), then parameters, then memory and scratch.
 ROWS = rows("SuperTwistingRows", "sigma_hat", "u", "v_st", "z",
@@ -342,3 +343,65 @@ def error_accel_authority(params: SuperTwistingParams, perturbation_size: np.nda
     m = _per_joint(params.surface_slope, n, "surface_slope")
     k1 = _per_joint(params.k1, n, "k1")
     return m * (region_cs + m * region_cz) + k1 * math.sqrt(region_cs) + 2.0 * zmax
+
+
+# --------------------------------------------------------------------------- configuration and properties
+
+
+@dataclass(frozen=True)
+class Config:
+    """The ``[controller.super_twisting]`` table (the surface slope and the regions are ``[controller]``'s).
+
+    Attributes:
+        k1: Square-root gain k1 per joint (> 0); empty = the rule :func:`tune`.
+        k2: Integrator gain k2 per joint (>= 0); empty = the rule.
+        reaching_time: The rule's reaching time from |sigma| = c_s, s (> 0).
+        margin: The rule's margin on the payload perturbation's slope (>= 0).
+    """
+
+    k1: tuple[float, ...] = param((), allowed="> 0 per joint (empty: the rule)", ok=lambda x: x > 0, per_joint=True)
+    k2: tuple[float, ...] = param((), allowed=">= 0 per joint (empty: the rule)", ok=lambda x: x >= 0,
+                                  per_joint=True)
+    reaching_time: float = param(0.25, unit="s", allowed="> 0 s", ok=lambda x: x > 0)
+    margin: float = param(0.25, allowed=">= 0", ok=lambda x: x >= 0)
+
+
+#: A sliding-mode law: the ultimate window waits for the reaching phase.
+SLIDING = True
+
+
+def from_config(config: Config, s, nominal, path, rules) -> SuperTwistingParams:
+    """The gains: the table's k1 / k2 where given, else the rule on the payload perturbation's slope
+    (``rules``: a :class:`vsc_robot.tuning.Rules`)."""
+    c = s.controller
+    _, slope = rules.payload_perturbation()
+    radial = c.nominal_projection == "radial"
+    tuned = tune(slope, c.surface_slope, region_cs=c.region_cs, reaching_time=config.reaching_time,
+                 margin=config.margin, projection_cz=c.projection_cz if radial else math.inf,
+                 projection_cs=c.projection_cs if radial else math.inf)
+    n = len(c.surface_slope)
+    k1 = config.k1 or tuned.k1
+    k2 = config.k2 or tuned.k2
+    return SuperTwistingParams(surface_slope=tuple(c.surface_slope),
+                               k1=tuple(np.broadcast_to(np.asarray(k1, float), (n,))),
+                               k2=tuple(np.broadcast_to(np.asarray(k2, float), (n,))),
+                               projection_cz=tuned.projection_cz, projection_cs=tuned.projection_cs)
+
+
+def accel_authority(s, params: SuperTwistingParams, rules) -> np.ndarray:
+    """The error acceleration this law can command in the region of interest, rad/s^2, shape (n,):
+    m (c_s + m c_z) + k1 c_s^(1/2) (:func:`error_accel_authority` without the perturbation)."""
+    c = s.controller
+    m = np.asarray(c.surface_slope, float)
+    return m * (c.region_cs + m * c.region_cz) + np.asarray(params.k1, float) * math.sqrt(c.region_cs)
+
+
+def error_time_constant(s) -> float:
+    """On sigma = m e1 + e2 = 0, e1' = -m e1: 1 / min m, s."""
+    return 1.0 / min(s.controller.surface_slope)
+
+
+def tuned_fields(params: SuperTwistingParams, n: int) -> dict:
+    """The table fields that pin ``params`` (the benchmark's frozen protocol)."""
+    return {"controller.super_twisting.k1": [float(x) for x in params.k1],
+            "controller.super_twisting.k2": [float(x) for x in params.k2]}

@@ -79,8 +79,10 @@ class NodeServer:
         self.control_dt = s.control_dt
         self.n_steps = n_control_steps(s.sim.duration, s.control_dt)
         if spec is None:
-            if s.estimator.kind == "true_velocity":
-                raise ScenarioError("estimator.kind = true_velocity reads the plant's velocity; a node receives "
+            from vsc_robot.kinds import estimator_module
+
+            if getattr(estimator_module(s.estimator.kind), "READS_TRUE_STATE", False):
+                raise ScenarioError(f"estimator.kind = {s.estimator.kind} reads the plant's velocity; a node receives "
                                     "measured positions only (choose another estimator)")
             self.setup = build_mod.build(s)
             c = self.setup.controller

@@ -1,0 +1,119 @@
+"""A kind's own parameters are its table ([estimator.<kind>], [controller.<law>]): typed, checked by the
+field metadata its module declares, reachable by --set and --grid, and every field that moved there is refused
+with the one-line error naming its new place."""
+
+import json
+
+import pytest
+
+from vsc_robot import scenario
+from vsc_robot.cli import main
+from vsc_robot.errors import ScenarioError
+from vsc_robot.kinds import field_units
+from vsc_robot.scenario import MOVED
+from vsc_robot.sweep.spec import plan
+from vsc_robot.tables import unit_of
+
+#: The moves of issue 18 (a kind's parameter into its table), old name -> new name.
+INTO_TABLES = {old: new for old, new in MOVED.items() if new.count(".") == 2}
+
+
+def _toml_of(dotted: str, value) -> str:
+    section, name = dotted.split(".", 1)
+    if "." in name:
+        kind, name = name.split(".")
+        section = f"{section}.{kind}"
+    return f"[{section}]\n{name} = {json.dumps(value)}\n"
+
+
+def _value_for(new: str):
+    """A valid value of the new field (its default, or a per-joint list for an empty list)."""
+    section, kind, name = new.split(".")
+    tp = scenario.config_table(section, kind)
+    default = {f.name: f.default for f in __import__("dataclasses").fields(tp)}[name]
+    value = [1.0, 1.0] if default == () else (default if default != -1.0 else 1e-8)
+    return list(value) if isinstance(value, tuple) else value
+
+
+def test_the_rename_table_covers_every_flat_field_that_left():
+    # Every old flat name of a kind's parameter is in the one table, and each new name is a field of a kind's table.
+    assert len(INTO_TABLES) == 21  # 8 estimator fields, 4 super_twisting, 9 robust_torque
+    for old, new in INTO_TABLES.items():
+        section, kind, name = new.split(".")
+        tp = scenario.config_table(section, kind)
+        assert tp is not None and name in {f.name for f in __import__("dataclasses").fields(tp)}, new
+
+
+@pytest.mark.parametrize("old", sorted(INTO_TABLES))
+def test_a_moved_field_in_a_file_names_its_new_place(tmp_path, old):
+    p = tmp_path / "s.toml"
+    p.write_text(_toml_of(old, _value_for(INTO_TABLES[old])))
+    with pytest.raises(ScenarioError, match=rf"^{old}: moved to {INTO_TABLES[old]} \(a kind's own parameters live "
+                                            rf"in its \[{INTO_TABLES[old].rsplit('.', 1)[0]}\] table\)$"):
+        scenario.load(p)
+
+
+@pytest.mark.parametrize("old", sorted(INTO_TABLES))
+def test_a_moved_field_in_set_names_its_new_place_and_the_new_one_works(old):
+    new = INTO_TABLES[old]
+    with pytest.raises(ScenarioError, match=rf"^{old}: moved to {new} "):
+        scenario.load("oh1994_two_link", {old: _value_for(new)})
+    s = scenario.load("oh1994_two_link", {new: _value_for(new)})
+    section, kind, name = new.split(".")
+    table = getattr(s, section).config_of(kind)
+    got = getattr(table, name)
+    assert (list(got) if isinstance(got, tuple) else got) == _value_for(new)
+    assert scenario.from_dict(s.to_dict()) == s  # scenario.json round-trips the table
+
+
+def test_the_command_line_refuses_a_moved_field_with_exit_2(tmp_path, capsys):
+    assert main(["run", "--set", "estimator.levant_L=[50, 50]", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["vsc-robot: error: estimator.levant_L: moved to estimator.levant.L (a kind's own parameters live in its "
+                   "[estimator.levant] table)"], err
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
+@pytest.mark.parametrize("text, message", [
+    ('[estimator.levant]\nL = [1.0, -2.0]\n', r"^estimator.levant.L: must be > 0 rad/s\^2 per joint \(empty: the "
+                                              r"rule\) \(got \[1.0, -2.0\]\)$"),
+    ('[estimator.levant]\nmargin = -1\n', r"^estimator.levant.margin: must be >= 0 \(got -1.0\)$"),
+    ('[estimator.ehgo]\nalpha = [1, 1, 2]\n', r"^estimator.ehgo.alpha: must be 3 values > 0 with alpha1 alpha2 > "
+                                              r"alpha3 \(Hurwitz\)"),
+    ('[estimator.eso]\nbandwidth = -5\n', r"^estimator.eso.bandwidth: must be >= 0 rad/s"),
+    ('[estimator.levant]\nLL = 3\n', r"^estimator.levant.LL: unknown key \(allowed: L, margin\)$"),
+    ('[controller.robust_torque]\nmargin = 0\n', r"^controller.robust_torque.margin: must be > 0"),
+    ('[controller.super_twisting]\nk1 = [0.0, 1.0]\n', r"^controller.super_twisting.k1: must be > 0 per joint"),
+    ('[controller.super_twisting]\nk1 = "big"\n', r"^controller.super_twisting.k1: expected a list"),
+])
+def test_a_bad_table_value_names_the_field_and_its_range(tmp_path, text, message):
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    with pytest.raises(ScenarioError, match=message):
+        scenario.load(p)
+
+
+def test_a_per_joint_table_field_is_checked_against_the_joints():
+    from vsc_robot.build import build_rig
+
+    s = scenario.load("oh1994_two_link", {"estimator.kind": "levant", "estimator.levant.L": [1.0, 2.0, 3.0]})
+    with pytest.raises(ScenarioError, match=r"^estimator.levant.L: must be a list of 2 values \(one per joint\)"):
+        build_rig(s)
+
+
+def test_a_grid_sweeps_a_kinds_table_field_and_the_kind():
+    raw = scenario.load_raw("oh1994_two_link")
+    runs = plan(raw, (("estimator.kind", ("high_gain", "levant")), ("estimator.levant.L", ((40.0, 40.0),
+                                                                                          (80.0, 80.0)))))
+    assert len(runs) == 4
+    got = {(r.scenario.estimator.kind, r.scenario.estimator.config_of("levant").L) for r in runs}
+    assert got == {(k, L) for k in ("high_gain", "levant") for L in ((40.0, 40.0), (80.0, 80.0))}
+    with pytest.raises(ScenarioError, match=r"^controller.st_k1: moved to controller.super_twisting.k1"):
+        plan(raw, (("controller.st_k1", ((1.0, 1.0),)),))
+
+
+def test_the_printed_tables_read_a_table_fields_unit_from_its_part():
+    units = field_units()
+    assert units["estimator.levant.L"] == "rad/s^2" and units["controller.robust_torque.gain"] == "N m"
+    assert unit_of("estimator.finite_difference.cutoff_hz") == "Hz"
+    assert unit_of("controller.super_twisting.reaching_time") == "s"
