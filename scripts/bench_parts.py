@@ -19,7 +19,7 @@ from vsc_robot.laws import super_twisting
 
 
 @numba.njit(cache=True, nogil=True)
-def _empty_update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+def _empty_update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
     pass
 
 
@@ -51,12 +51,12 @@ def main() -> None:
     h0 = np.eye(n)
     rows = []
     st0, mat0 = np.zeros((4, n)), np.zeros((1, 1))
-    base_u = _time(lambda k: _empty_update(k, st0, mat0, q, th, thd, d, e1h, e2h), args.calls, args.repeats)
+    base_u = _time(lambda k: _empty_update(k, st0, mat0, q, q, th, thd, d, e1h, e2h), args.calls, args.repeats)
     for name, mod, params in (("levant.update", levant, levant.LevantParams(L=10.0)),
                               ("eso.update", eso, eso.EsoParams(200.0)),
                               ("kalman.update", kalman, kalman.KalmanParams(10.0, 1e-8))):
         st, mat = mod.prepare(params, n, h)
-        rows.append((name, _time(lambda k: mod.update(k, st, mat, q, th, thd, d, e1h, e2h), args.calls, args.repeats),
+        rows.append((name, _time(lambda k: mod.update(k, st, mat, q, q, th, thd, d, e1h, e2h), args.calls, args.repeats),
                      base_u))
     base_c = _time(lambda k: _empty_command(k, st0, mat0, th, thd, thdd, e1h, e2h, h0, q, q, tau, d),
                    args.calls, args.repeats)

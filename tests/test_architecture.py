@@ -56,11 +56,14 @@ def test_controller_sees_time_and_positions_only():
 
 
 def test_only_true_velocity_reads_the_plant_velocity_and_says_so():
-    # Every estimator's kernel takes measured positions; only true_velocity takes the plant's velocity.
+    # Every estimator's kernel has the one signature (qd_true a named input of all); only true_velocity reads the
+    # plant's velocity, and it says so (READS_TRUE_STATE, NOT REALIZABLE in its docstring).
+    from vsc_robot.parts import _reads_name
+
     for kind, mod in estimators.MODULES.items():
-        params = list(inspect.signature(mod.update.py_func).parameters)
+        assert "qd_true" in inspect.signature(mod.update.py_func).parameters, kind
         reads = getattr(mod, "READS_TRUE_STATE", False)
-        assert ("qd_true" in params) == reads == (kind == "true_velocity"), kind
+        assert _reads_name(mod.update.py_func, "qd_true") == reads == (kind == "true_velocity"), kind
         if reads:
             assert "NOT REALIZABLE" in mod.__doc__
     assert set(estimators.KINDS) == set(estimators.MODULES)
@@ -157,7 +160,7 @@ def _fake_part(**overrides):
 
     from vsc_robot.layout import rows
 
-    def update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+    def update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
         pass
 
     mod = types.SimpleNamespace(__name__="fake_estimator", ROWS=rows("FakeRows", "a", "b", "c"), SIGNALS=("a", "b"),
@@ -176,6 +179,11 @@ def test_every_shipped_part_keeps_the_loops_contracts():
     parts.check_registry("estimator", {"fake": _fake_part()})  # the fake is a valid part as built
 
 
+def _reads_the_true_velocity(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+    for i in range(q_meas.shape[0]):
+        e2_hat[i] = qd_true[i] - theta_d_dot[i]
+
+
 @pytest.mark.parametrize("broken, message", [
     ({"SIGNALS": ("a", "c")}, r"SIGNALS \('a', 'c'\) must be consecutive rows of ROWS"),
     ({"SIGNALS": ("b", "a")}, r".*must be consecutive rows of ROWS, in that order"),
@@ -184,10 +192,15 @@ def test_every_shipped_part_keeps_the_loops_contracts():
     ({"reset": None}, r"no reset\(\) function"),
     ({"update": lambda k, st, mat, q_meas, e1_hat, e2_hat: None}, r"update\(.*\) must take"),
     ({"lag": None}, r"no lag \(the part must state lag\(s\)"),
+    ({"update": _reads_the_true_velocity}, r"update reads qd_true \(the plant's true velocity\) but the module does "
+                                           r"not say READS_TRUE_STATE = True"),
     ({"from_config": None}, r"no from_config \(the part must state from_config\(config, s, nominal, path, rules\)"),
 ])
 def test_a_part_that_breaks_a_contract_is_named_at_registration(broken, message):
     from vsc_robot import parts
+
+    if "update" in broken and broken["update"] is _reads_the_true_velocity:  # the same kernel, said loudly, is valid
+        parts.check_registry("estimator", {"fake": _fake_part(update=_reads_the_true_velocity, READS_TRUE_STATE=True)})
 
     with pytest.raises(parts.PartContractError, match=r"estimator 'fake' \(fake_estimator\): " + message):
         parts.check_registry("estimator", {"fake": _fake_part(**broken)})

@@ -192,7 +192,7 @@ def test_the_extended_high_gain_observer_follows_a_constant_acceleration_that_bi
         module.reset(st, mat, np.zeros(1), np.zeros(1))
         e1h, e2h, z = np.zeros(1), np.zeros(1), np.zeros(1)
         for k in range(n_steps):
-            module.update(k, st, mat, np.array([0.5 * a * t[k] ** 2]), z, z, z, e1h, e2h)
+            module.update(k, st, mat, np.array([0.5 * a * t[k] ** 2]), z, z, z, z, e1h, e2h)
         return e2h[0] - a * t[-1]
 
     hg = run(high_gain.HighGainParams(eps=eps, model_input=False), high_gain)

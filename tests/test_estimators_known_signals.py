@@ -38,7 +38,7 @@ def run_estimator(mod, params, h, e1, d_model=None, e_hat0=(0.0, 0.0)):
         q[0] = th[k] + e1[k]
         a[0], b[0] = th[k], thd[k]
         d[0] = d_model[k - 1] if (d_model is not None and k > 0) else 0.0
-        mod.update(k, st, mat, q, a, b, d, e1h, e2h)
+        mod.update(k, st, mat, q, np.zeros_like(q), a, b, d, e1h, e2h)
         out[k] = e1h[0], e2h[0]
         rows.append(st[:, 0].copy())
     return out[:, 0], out[:, 1], np.array(rows)

@@ -94,5 +94,5 @@ def test_the_documents_alpha_beta_filter_is_one_module_and_one_registry_line_and
 
 def test_the_document_has_the_module_and_the_registry_line():
     blocks = _python_blocks(DOC.read_text())
-    assert "def update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)" in blocks[0]
+    assert "def update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)" in blocks[0]
     assert '"alpha_beta")' in blocks[1]

@@ -46,14 +46,16 @@ class Part:
 #: The kernels each part family's modules must define, with their parameters in this order (the compiled
 #: dispatch in the family's ``__init__`` calls every kind with the same arguments).
 KERNELS = {
-    "estimator": {"update": ("k", "st", "mat", "q_meas", "theta_d", "theta_d_dot", "d_model", "e1_hat", "e2_hat")},
+    "estimator": {"update": ("k", "st", "mat", "q_meas", "qd_true", "theta_d", "theta_d_dot", "d_model", "e1_hat",
+                             "e2_hat")},
     "law": {"evaluation_point": ("st", "mat", "theta_d", "theta_d_dot", "e1_hat", "e2_hat", "q_eval", "v_eval"),
             "command": ("k", "st", "mat", "theta_d", "theta_d_dot", "theta_d_ddot", "e1_hat", "e2_hat", "h0", "nle",
                         "g0", "tau", "d_model")},
 }
-#: The one documented exception: an estimator that reads the plant's velocity gets it as ``qd_true`` after
-#: ``q_meas`` (and no model input); only ``true_velocity`` is such a part (it says so in every output).
-TRUE_STATE_UPDATE = ("k", "st", "mat", "q_meas", "qd_true", "theta_d", "theta_d_dot", "e1_hat", "e2_hat")
+#: Every estimator receives the plant's velocity ``qd_true`` as a named input (zeros unless it says
+#: ``READS_TRUE_STATE``); only an estimator that says so may read it (checked on its kernel's source), and every
+#: output of a run with one says so. One signature for every kind, no exception.
+TRUE_STATE_INPUT = "qd_true"
 
 
 #: The properties each part family's modules must state (what the other modules ask of a kind; see
@@ -66,6 +68,19 @@ PROPERTIES = {
             "error_time_constant": "error_time_constant(s): its nominal error dynamics' slowest time constant, s",
             "SLIDING": "SLIDING: True for a sliding-mode law (the ultimate window waits for its reaching phase)"},
 }
+
+
+def _reads_name(fn, name: str) -> bool:
+    """The function's source loads the variable ``name`` (False when the source cannot be read)."""
+    import ast
+    import inspect
+    import textwrap
+
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))
+    except (OSError, TypeError, SyntaxError):
+        return False
+    return any(isinstance(n, ast.Name) and n.id == name and isinstance(n.ctx, ast.Load) for n in ast.walk(tree))
 
 
 class PartContractError(TypeError):
@@ -119,9 +134,12 @@ def check_registry(family: str, modules: dict) -> None:
                 raise PartContractError(f"{where}: no {name} kernel")
             py = getattr(kernel, "py_func", kernel)  # a numba dispatcher keeps the Python function
             got = tuple(inspect.signature(py).parameters)
-            expected = TRUE_STATE_UPDATE if getattr(mod, "READS_TRUE_STATE", False) and name == "update" else params
-            if got != expected:
-                raise PartContractError(f"{where}: {name}{got} must take {expected}")
+            if got != params:
+                raise PartContractError(f"{where}: {name}{got} must take {params}")
+            if (family == "estimator" and not getattr(mod, "READS_TRUE_STATE", False)
+                    and _reads_name(py, TRUE_STATE_INPUT)):
+                raise PartContractError(f"{where}: {name} reads {TRUE_STATE_INPUT} (the plant's true velocity) but the "
+                                        "module does not say READS_TRUE_STATE = True")
 
 
 # --------------------------------------------------------------------------- a kind's own configuration

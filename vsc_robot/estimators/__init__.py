@@ -1,7 +1,8 @@
 """Velocity estimators: parts that turn measured positions into (e1_hat, e2_hat).
 
-Each built-in estimator is a module with a typed ``Params`` dataclass, ``prepare`` / ``reset`` (Python)
-and a compiled ``update`` kernel (see ``high_gain.py`` for the shape). :func:`update` dispatches on
+Each built-in estimator is a module with a typed ``Params`` dataclass, its scenario table ``Config`` and
+``from_config`` (its tuning rule), the properties others ask of it (``lag``, ...; ``docs/extending.md``),
+``prepare`` / ``reset`` (Python) and a compiled ``update`` kernel (see ``high_gain.py`` for the shape). :func:`update` dispatches on
 the estimator's kind code inside compiled code, so a composition of any estimator with any law
 costs the same two kernel calls per step.
 
@@ -75,18 +76,13 @@ from numba.extending import overload as _overload  # noqa: E402
 
 
 def update(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
-    """The estimator of code ``kind``: one sample (see each module's ``update``).
+    """The estimator of code ``kind``: one sample (see each module's ``update``; one signature for every kind).
 
-    ``qd_true`` (the plant's velocity) is handed on only to the estimator that reads the true state
-    (``true_velocity``); the loop passes zeros to every other one. Compiled code must call it with ``kind``
-    a literal (:func:`vsc_robot.jit.compile_for`).
+    ``qd_true`` (the plant's velocity) is every estimator's input; only the one that says ``READS_TRUE_STATE``
+    (``true_velocity``) reads it, and the loop passes zeros to every other one. Compiled code must call it with
+    ``kind`` a literal (:func:`vsc_robot.jit.compile_for`).
     """
-    mod = MODULES[KINDS[kind]]
-    if getattr(mod, "READS_TRUE_STATE", False):
-        mod.update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, e1_hat, e2_hat)
-    else:
-        mod.update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
-
+    MODULES[KINDS[kind]].update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
 
 
 @_overload(update, prefer_literal=True)
@@ -94,12 +90,8 @@ def _update(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1
     if not isinstance(kind, _nbtypes.IntegerLiteral):
         raise _TypingError("estimators.update: the kind code must be a compile-time literal (compile the kernel "
                            "with vsc_robot.jit.compile_for)")
-    mod = MODULES[KINDS[kind.literal_value]]
-    fn = mod.update
-    if getattr(mod, "READS_TRUE_STATE", False):
-        def impl(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
-            fn(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, e1_hat, e2_hat)
-    else:
-        def impl(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
-            fn(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
+    fn = MODULES[KINDS[kind.literal_value]].update
+
+    def impl(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+        fn(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
     return impl

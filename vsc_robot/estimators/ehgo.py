@@ -124,7 +124,7 @@ def reset(st: np.ndarray, mat: np.ndarray, e1_hat0: np.ndarray, e2_hat0: np.ndar
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+def update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
     """One sample: x_k = Phi x_{k-1} + (G0 - G1) e1_{k-1} + G1 e1_k + Gd d_{k-1}, then sigma_hat clipped.
 
     Args:

@@ -53,7 +53,7 @@ def reset(st: np.ndarray, mat: np.ndarray, e1_hat0: np.ndarray, e2_hat0: np.ndar
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+def update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
     """One sample (see module docstring); k == 0 starts the filter at theta_d'_0 + e2_hat0."""
     n = st.shape[1]
     for i in range(n):

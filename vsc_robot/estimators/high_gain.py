@@ -73,7 +73,7 @@ def reset(st: np.ndarray, mat: np.ndarray, e1_hat0: np.ndarray, e2_hat0: np.ndar
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+def update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
     """One sample: [e1_hat; e2_hat]+ = K [e1_hat; e2_hat; e1_prev; d_prev; e1_now] (see module docstring)."""
     n = st.shape[1]
     for i in range(n):

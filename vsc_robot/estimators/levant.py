@@ -116,7 +116,7 @@ def reset(st: np.ndarray, mat: np.ndarray, e1_hat0: np.ndarray, e2_hat0: np.ndar
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def update(k, st, mat, q_meas, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+def update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
     """One sample of the implicit differentiator (module docstring); k == 0 outputs the reset estimate.
 
     Args:

@@ -42,8 +42,12 @@ def reset(st: np.ndarray, mat: np.ndarray, e1_hat0: np.ndarray, e2_hat0: np.ndar
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, e1_hat, e2_hat):
-    """e1_hat from the measurement, e2_hat from the plant's TRUE velocity ``qd_true`` (shape (n,))."""
+def update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
+    """e1_hat from the measurement, e2_hat from the plant's TRUE velocity ``qd_true`` (shape (n,)); d_model unused.
+
+    The one kernel that reads ``qd_true`` (every estimator receives it; the loop hands zeros to the others, and
+    :func:`vsc_robot.parts.check_registry` refuses a kernel that reads it without ``READS_TRUE_STATE``).
+    """
     for i in range(q_meas.shape[0]):
         e1_hat[i] = q_meas[i] - theta_d[i]
         e2_hat[i] = qd_true[i] - theta_d_dot[i]
