@@ -292,8 +292,54 @@ def test_the_interval_is_students_and_ties_are_overlaps():
 def test_the_quick_form_keeps_the_protocols_on_fewer_conditions_seeds_and_candidates():
     _, spec = _shipped()
     q = benchmark.quick(spec)
-    assert (q.seeds, q.tuning_seeds, len(q.grid())) == (3, 1, 3) and [c for c, _ in q.conditions] == ["clean", "noise"]
+    assert (q.seeds, q.tuning_seeds, len(q.grid())) == (2, 1, 3) and [c for c, _ in q.conditions] == ["clean", "noise"]
     assert q.estimators == spec.estimators and q.laws == spec.laws and q.tuned_pairs()  # the same rows, both protocols
+    assert q.transient_duration == 1.0
+    # A shorter steady window, its start still the rule's (3 s = 6 error time constants of the sliding laws).
+    raw, _ = _shipped()
+    s = scenario.from_dict(benchmark.quick_raw(raw))
+    assert s.window == (3.0, 4.0) and s.sim.duration == 4.0
+    benchmark.check_steady_window(benchmark.quick_raw(raw), q)
+
+
+def test_the_search_grid_hits_the_rules_values_exactly_and_halving_keeps_the_best_half():
+    _, spec = _shipped()
+    grid = spec.grid()
+    assert 200.0 in grid and grid[0] == 50.0 and grid[-1] == spec.tuned_bandwidth[1]
+    assert spec.survivors() == math.ceil(spec.budget / 2)
+    # Round 1 errors on the first tuning seed: the best half survive (a failed candidate is out), in grid order.
+    errs = {w: abs(math.log(w / 400.0)) for w in grid}
+    rows = [{"table": "search", "estimator": "eso", "law": "oh1994", "condition": "clean", "seed":
+             benchmark.TUNING_SEED0, "bandwidth": w, "status": "ok" if w != 400.0 else "failed",
+             "tracking_error_max_1": errs[w], "tracking_error_max_2": 0.0} for w in grid]
+    keep = benchmark.survivors(spec, rows)[("eso", "oh1994", "clean")]
+    assert keep == sorted(sorted((w for w in grid if w != 400.0), key=lambda w: (errs[w], w))[:spec.survivors()])
+    # select: only the candidates run on every tuning seed compete, by their mean.
+    second = [{**r, "seed": benchmark.TUNING_SEED0 + 1, "tracking_error_max_1": 10.0 if r["bandwidth"] == keep[0]
+               else 0.0} for r in rows if r["bandwidth"] in keep]
+    chosen = benchmark.select(spec, rows + second)[("eso", "oh1994", "clean")]
+    means = {w: (errs[w] + (10.0 if w == keep[0] else 0.0)) / 2 for w in keep}
+    assert chosen == min(means, key=means.get) and chosen != 400.0
+
+
+def test_a_held_out_run_with_the_frozen_rules_parameters_is_the_frozen_run_run_once():
+    raw, spec = _shipped()
+    small = benchmark.BenchmarkSpec(("eso", "kalman"), ("oh1994",), spec.conditions[:1], spec.tuning, seeds=2,
+                                    budget=spec.budget, tuned_bandwidth=spec.tuned_bandwidth)
+    runs, frozen = benchmark.plan(raw, small)
+    # The ESO's rule is w0 = 1/eps = 200 rad/s, a grid point: its tuned runs at 200 are the frozen runs.
+    chosen = {("eso", "oh1994", "clean"): 200.0, ("kalman", "oh1994", "clean"): 200.0}
+    tuned, aliases = benchmark.plan_tuned(raw, small, frozen, chosen, runs)
+    assert {p["estimator"] for p, _ in aliases} == {"eso"} and len(aliases) == 2 * (1 + 2)  # steady + 2 transients
+    by_name = {r.name: r for r in runs}
+    for point, src in aliases:
+        assert by_name[src].point["protocol"] == "frozen" and by_name[src].point["seed"] == point["seed"]
+    assert {r.point["estimator"] for r in tuned} == {"kalman"}  # the Kalman filter's frozen R is not a grid point
+    rows = [{"run": r.name, **r.point, "status": "ok"} for r in runs]
+    copied = benchmark.alias_rows(rows, aliases)
+    assert [(r["protocol"], r["bandwidth"]) for r in copied] == [("tuned", 200.0)] * len(aliases)
+    # Without the rule's value on the grid nothing is aliased.
+    assert not benchmark.plan_tuned(raw, small, frozen, {("eso", "oh1994", "clean"): 400.0}, runs)[1]
 
 
 @pytest.mark.parametrize("edit, field", [

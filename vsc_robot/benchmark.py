@@ -180,14 +180,24 @@ class BenchmarkSpec:
         """The tuned protocol's bandwidth candidates w, rad/s (``budget`` of them, geometric)."""
         lo, hi = self.tuned_bandwidth
         if self.budget <= 1:
-            return [math.sqrt(lo * hi)][:self.budget]
-        return [float(x) for x in np.geomspace(lo, hi, self.budget)]
+            return [_round(math.sqrt(lo * hi))][:self.budget]
+        # Rounded to 12 digits: 200 is 200.0, not 200.00000000000003, so a candidate that is a rule's value gives
+        # the rule's scenario exactly (and its held-out runs are the frozen protocol's, run once: plan_tuned).
+        return [_round(float(x)) for x in np.geomspace(lo, hi, self.budget)]
+
+    def survivors(self) -> int:
+        """Candidates that go on to the second and later tuning seeds (successive halving): the best half."""
+        return math.ceil(self.budget / 2)
 
     def tuned_pairs(self) -> list[tuple[str, str]]:
         """(estimator, law) the tuned protocol searches (tunable estimators x ``tuned_laws``)."""
         if not self.budget:
             return []
         return [(e, law) for e in self.estimators if e not in UNTUNABLE for law in self.tuned_laws]
+
+
+def _round(x: float) -> float:
+    return float(f"{x:.12g}")
 
 
 def _int(table: dict, key: str, default: int, lo: int, hi: int) -> int:
@@ -260,15 +270,36 @@ def parse_spec(table: Any) -> BenchmarkSpec:
                          transient_offset=_float(table, "transient_offset", 0.2, 0.0))
 
 
-#: What ``--quick`` changes: a first look in under a minute (two conditions, 3 seeds, a 3-point search).
-QUICK = {"seeds": 3, "tuning_seeds": 1, "budget": 3, "conditions": 2}
+#: What ``--quick`` changes: a first look in under a minute on 2 cores -- the first two conditions, 2 seeds (the
+#: fewest an interval needs), one tuning seed and a 3-point search, a 1 s steady window (its start still by the
+#: rule) and 1 s transient runs.
+QUICK = {"seeds": 2, "tuning_seeds": 1, "budget": 3, "conditions": 2, "window_s": 1.0, "transient_duration": 1.0}
 
 
 def quick(spec: BenchmarkSpec) -> BenchmarkSpec:
-    """The ``--quick`` form of a spec: the first :data:`QUICK` conditions, fewer seeds, a smaller search."""
+    """The ``--quick`` form of a spec: the first :data:`QUICK` conditions, fewer seeds, a smaller search, shorter
+    transient runs (the steady window's length: :func:`quick_raw`)."""
     return dataclasses.replace(spec, seeds=QUICK["seeds"], tuning_seeds=QUICK["tuning_seeds"],
                                budget=min(spec.budget, QUICK["budget"]),
-                               conditions=spec.conditions[:QUICK["conditions"]])
+                               conditions=spec.conditions[:QUICK["conditions"]],
+                               transient_duration=min(spec.transient_duration, QUICK["transient_duration"]))
+
+
+def quick_raw(raw: dict) -> dict:
+    """The ``--quick`` form of the base scenario: the steady window keeps its start (the rule's) and is
+    ``QUICK["window_s"]`` long, the runs end with it."""
+    s = from_dict(raw)
+    a, b = s.window
+    if b - a <= QUICK["window_s"]:
+        return raw
+    return apply_overrides(raw, {"sim.window": [a, a + QUICK["window_s"]], "sim.duration": a + QUICK["window_s"]})
+
+
+def quick_text() -> str:
+    """What ``--quick`` changes, for the help and the output."""
+    return (f"the first {QUICK['conditions']} conditions, {QUICK['seeds']} seeds, {QUICK['tuning_seeds']} tuning seed, "
+            f"a {QUICK['budget']}-point search, a {QUICK['window_s']:g} s steady window and "
+            f"{QUICK['transient_duration']:g} s transient runs")
 
 
 def _flatten(table: dict, prefix: str = "") -> dict:
@@ -448,17 +479,8 @@ def plan(raw: dict, spec: BenchmarkSpec) -> tuple[list, dict]:
                     runs.append(_planned(raw, {"protocol": "frozen", "table": "transient", "estimator": e, "law": law,
                                                "condition": first[0], "kind": kind, "seed": seed},
                                          {**first[1], **parts, **start_overrides(spec, seed, n, "transient", kind)}))
-    base = from_dict(raw)
-    for e, law in spec.tuned_pairs():
-        parts = {**ESTIMATOR_LABELS[e], **LAW_LABELS[law], **frozen[e, law]}
-        for cond, ov in spec.conditions:
-            for w in spec.grid():
-                for k in range(spec.tuning_seeds):
-                    seed = TUNING_SEED0 + k
-                    runs.append(_planned(raw, {"protocol": "tuned", "table": "search", "estimator": e, "law": law,
-                                               "condition": cond, "seed": seed, "bandwidth": w},
-                                         {**ov, **parts, **family_overrides(e, w, frozen[e, law], base),
-                                          **start_overrides(spec, seed, n)}))
+    runs += plan_search(raw, spec, frozen, {(e, law, c): spec.grid() for e, law in spec.tuned_pairs()
+                                            for c, _ in spec.conditions}, (TUNING_SEED0,))
     for label, ctrl in spec.controllers:
         for cond, ov in spec.conditions:
             for seed in range(spec.seeds):
@@ -473,14 +495,51 @@ def plan(raw: dict, spec: BenchmarkSpec) -> tuple[list, dict]:
     return runs, frozen
 
 
+def plan_search(raw: dict, spec: BenchmarkSpec, frozen: dict, candidates: dict, seeds) -> list:
+    """The tuned protocol's search runs: per (estimator, law, condition) key of ``candidates``, each of its
+    bandwidths w (rad/s) on each of ``seeds``."""
+    n = len(from_dict(raw).controller.surface_slope)
+    base = from_dict(raw)
+    conds = dict(spec.conditions)
+    runs = []
+    for (e, law, cond), ws in candidates.items():
+        parts = {**ESTIMATOR_LABELS[e], **LAW_LABELS[law], **frozen[e, law]}
+        for w in ws:
+            for seed in seeds:
+                runs.append(_planned(raw, {"protocol": "tuned", "table": "search", "estimator": e, "law": law,
+                                           "condition": cond, "seed": seed, "bandwidth": w},
+                                     {**conds[cond], **parts, **family_overrides(e, w, frozen[e, law], base),
+                                      **start_overrides(spec, seed, n)}))
+    return runs
+
+
+def survivors(spec: BenchmarkSpec, rows: list[dict]) -> dict:
+    """Successive halving's first cut: per (estimator, law, condition), the :meth:`BenchmarkSpec.survivors` best
+    candidates w by the steady error on the first tuning seed (a failed run is out), in grid order."""
+    first: dict[tuple, dict[float, float]] = {}
+    for r in rows:
+        if r.get("table") == "search" and int(r["seed"]) == TUNING_SEED0:
+            err = row_error(r)
+            key = (r["estimator"], r["law"], r["condition"])
+            first.setdefault(key, {})
+            if err is not None:
+                first[key][float(r["bandwidth"])] = err
+    out = {}
+    for key, cands in first.items():
+        best = sorted(cands, key=lambda w: (cands[w], w))[:spec.survivors()]
+        out[key] = [w for w in spec.grid() if w in best]
+    return out
+
+
 def row_error(row: dict | None) -> float | None:
     """A run's steady-state error: the window's max |e1| over joints, rad (None for a failed run)."""
     return _max_metric(row, "tracking_error_max") if row and row.get("status") == "ok" else None
 
 
 def select(spec: BenchmarkSpec, rows: list[dict]) -> dict:
-    """The tuned protocol's choice per (estimator, law, condition): the candidate w (rad/s) with the smallest mean
-    steady error over the tuning seeds (candidates with a failed run are out), or None if every one failed."""
+    """The tuned protocol's choice per (estimator, law, condition): among the candidates run on every tuning seed
+    (:func:`survivors`), the w (rad/s) with the smallest mean steady error over them (a failed run puts its
+    candidate out), or None if every one failed."""
     by: dict[tuple, dict[float, list]] = {}
     for r in rows:
         if r.get("table") == "search":
@@ -488,18 +547,40 @@ def select(spec: BenchmarkSpec, rows: list[dict]) -> dict:
                 row_error(r))
     out = {}
     for key, cands in by.items():
-        ok = {w: float(np.mean(v)) for w, v in cands.items() if v and all(x is not None for x in v)}
+        # Only the candidates that went through every tuning seed (successive halving's survivors) compete.
+        ok = {w: float(np.mean(v)) for w, v in cands.items()
+              if len(v) == spec.tuning_seeds and all(x is not None for x in v)}
         out[key] = min(ok, key=lambda w: (ok[w], w)) if ok else None
     return out
 
 
-def plan_tuned(raw: dict, spec: BenchmarkSpec, frozen: dict, chosen: dict) -> list:
-    """Stage 2: the tuned protocol's held-out runs (steady, every condition) and transient runs (first condition's
-    choice), at each family's selected bandwidth."""
+def plan_tuned(raw: dict, spec: BenchmarkSpec, frozen: dict, chosen: dict, planned: list | None = None
+               ) -> tuple[list, list[tuple[dict, str]]]:
+    """Stage 3: the tuned protocol's held-out runs (steady, every condition) and transient runs (first condition's
+    choice), at each family's selected bandwidth.
+
+    A run whose scenario is exactly one of ``planned`` (the frozen protocol's run of the same seed, when the
+    selected w gives the rule's own parameter) is not run again: it is returned as an alias.
+
+    Returns:
+        (runs, aliases): the runs to simulate, and (point, name of the planned run with the same scenario).
+    """
     n = len(from_dict(raw).controller.surface_slope)
     base = from_dict(raw)
     first = spec.conditions[0]
-    runs = []
+    pairs = set(spec.tuned_pairs())
+    same = {_scenario_key(p.scenario): p.name for p in (planned or []) if p.point.get("protocol") == "frozen"
+            and not p.controller and (p.point["estimator"], p.point["law"]) in pairs}
+    runs, aliases = [], []
+
+    def add(point: dict, overrides: dict) -> None:
+        p = _planned(raw, point, overrides)
+        key = _scenario_key(p.scenario)
+        if key in same:
+            aliases.append(({f: point.get(f, "") for f in FIELDS}, same[key]))
+        else:
+            runs.append(p)
+
     for e, law in spec.tuned_pairs():
         parts = {**ESTIMATOR_LABELS[e], **LAW_LABELS[law], **frozen[e, law]}
         for cond, ov in spec.conditions:
@@ -507,20 +588,30 @@ def plan_tuned(raw: dict, spec: BenchmarkSpec, frozen: dict, chosen: dict) -> li
             if w is None:
                 continue
             for seed in range(spec.seeds):
-                runs.append(_planned(raw, {"protocol": "tuned", "table": "steady", "estimator": e, "law": law,
-                                           "condition": cond, "seed": seed, "bandwidth": w},
-                                     {**ov, **parts, **family_overrides(e, w, frozen[e, law], base),
-                                      **start_overrides(spec, seed, n)}))
+                add({"protocol": "tuned", "table": "steady", "estimator": e, "law": law, "condition": cond,
+                     "seed": seed, "bandwidth": w},
+                    {**ov, **parts, **family_overrides(e, w, frozen[e, law], base), **start_overrides(spec, seed, n)})
         w = chosen.get((e, law, first[0]))
         if w is None:
             continue
         for kind in TRANSIENT_KINDS:
             for seed in range(spec.seeds):
-                runs.append(_planned(raw, {"protocol": "tuned", "table": "transient", "estimator": e, "law": law,
-                                           "condition": first[0], "kind": kind, "seed": seed, "bandwidth": w},
-                                     {**first[1], **parts, **family_overrides(e, w, frozen[e, law], base),
-                                      **start_overrides(spec, seed, n, "transient", kind)}))
-    return runs
+                add({"protocol": "tuned", "table": "transient", "estimator": e, "law": law, "condition": first[0],
+                     "kind": kind, "seed": seed, "bandwidth": w},
+                    {**first[1], **parts, **family_overrides(e, w, frozen[e, law], base),
+                     **start_overrides(spec, seed, n, "transient", kind)})
+    return runs, aliases
+
+
+def _scenario_key(s: Scenario) -> str:
+    return json.dumps(s.to_dict(), sort_keys=True)
+
+
+def alias_rows(rows: list[dict], aliases: list[tuple[dict, str]]) -> list[dict]:
+    """The rows of the aliased runs: the planned run's row (its ``run`` directory), relabelled with the alias'
+    protocol, table and bandwidth."""
+    by_name = {r["run"]: r for r in rows}
+    return [{**by_name[src], **point} for point, src in aliases if src in by_name]
 
 
 def user_controllers(specs: list[str], raw: dict, spec: BenchmarkSpec) -> tuple[tuple[str, str], ...]:
@@ -696,6 +787,8 @@ def benchmark(path: str | Path, *, out_root: str | Path = "runs", overrides: dic
         spec = quick(spec)
     raw.pop("sweep", None)
     raw = apply_overrides(raw, overrides or {})
+    if quick_form:
+        raw = quick_raw(raw)
     base = from_dict(raw)  # the base must be valid on its own
     if controllers:
         spec = dataclasses.replace(spec, controllers=user_controllers(controllers, raw, spec))
@@ -710,19 +803,31 @@ def benchmark(path: str | Path, *, out_root: str | Path = "runs", overrides: dic
     directory = Path(out_root) / "benchmarks" / name
     t = time.perf_counter()
     stage1 = run_planned(runs, directory, name=name, **common)
-    phases[f"stage 1: frozen protocol + tuned search ({len(runs)} runs)"] = time.perf_counter() - t
+    phases[f"stage 1: frozen protocol + tuned search on seed {TUNING_SEED0} ({len(runs)} runs)"] = \
+        time.perf_counter() - t
+    # Successive halving: the best half of each family's candidates go on to the other tuning seeds.
     t = time.perf_counter()
-    chosen = select(spec, stage1.rows)
-    tuned_runs = plan_tuned(raw, spec, frozen, chosen)
-    result = run_planned(runs + tuned_runs, directory, name=name, **common) if tuned_runs else stage1
-    phases[f"stage 2: tuned protocol, held-out seeds ({len(tuned_runs)} runs)"] = time.perf_counter() - t
+    second = (plan_search(raw, spec, frozen, survivors(spec, stage1.rows),
+                          range(TUNING_SEED0 + 1, TUNING_SEED0 + spec.tuning_seeds)) if spec.tuning_seeds > 1 else [])
+    stage2 = run_planned(runs + second, directory, name=name, **common) if second else stage1
+    phases[(f"stage 2: tuned search, the best {spec.survivors()} of {spec.budget} on the other tuning seeds "
+            f"({len(second)} runs)") if second else "stage 2: (one tuning seed: no second round)"] = \
+        time.perf_counter() - t
+    t = time.perf_counter()
+    runs += second
+    chosen = select(spec, stage2.rows)
+    tuned_runs, aliases = plan_tuned(raw, spec, frozen, chosen, runs)
+    result = run_planned(runs + tuned_runs, directory, name=name, **common) if tuned_runs else stage2
+    phases[f"stage 3: tuned protocol, held-out seeds ({len(tuned_runs)} runs; {len(aliases)} are frozen runs)"] = \
+        time.perf_counter() - t
     out = result.directory
-    executed = stage1.n_executed + (result.n_executed if tuned_runs else 0)
+    executed = (stage1.n_executed + (stage2.n_executed if second else 0)
+                + (result.n_executed if tuned_runs else 0))
     t = time.perf_counter()
     gains = noise_gains(runs, spec)
     phases["noise gains (open-loop estimator runs)"] = time.perf_counter() - t
     t = time.perf_counter()
-    rows = result.rows
+    rows = result.rows + alias_rows(result.rows, aliases)
     params = {r.name: (r.point, r.scenario) for r in runs + tuned_runs}
     with outputs.atomic_file(out / "benchmark.csv") as tmp:
         write_csv(tmp, rows, frozen, params)
@@ -754,10 +859,15 @@ def benchmark(path: str | Path, *, out_root: str | Path = "runs", overrides: dic
     t = time.perf_counter()
     bare = bare_step_cost_us(plant_xml(base), n_steps=20000)
     phases["bare mj_step baseline"] = time.perf_counter() - t
-    steps = stage1.n_steps + (result.n_steps if tuned_runs else 0)  # simulated by this call
+    done = [stage1] + ([stage2] if second else []) + ([result] if tuned_runs else [])
+    steps = sum(r.n_steps for r in done)  # control steps simulated by this call
+    scen = {r.name: r.scenario for r in runs + tuned_runs}
+    physics = sum(o.n_steps * int(round(scen[o.name].control_dt / scen[o.name].plant.physics_dt))
+                  for r in done for o in r.outcomes if o.n_steps and o.name in scen)
     summary = {"name": name, "directory": str(out), "runs": len(rows), "executed": executed,
                "reused": len(rows) - executed - result.n_failed, "failed": result.n_failed, "wall_time_s": wall,
-               "phases_s": phases, "run_steps": steps, "recording": recording,
+               "phases_s": phases, "run_steps": steps, "physics_steps": physics, "recording": recording,
+               "us_per_physics_step": wall / physics * 1e6 if physics else None,
                "us_per_run_step": wall / steps * 1e6 if steps else None, "bare_mj_step_us": bare,
                "ratio_to_bare": (wall / steps * 1e6) / bare if steps else None, "quick": quick_form,
                "seeds": spec.seeds, "protocols": list(PROTOCOLS)}
@@ -869,8 +979,11 @@ def format_markdown(spec: BenchmarkSpec, rows: list[dict], frozen: dict, chosen:
              "delay, nominal payload), the Kalman filter's R included; nothing re-chosen per judged condition.",
              f"- **tuned:** each estimator family's principal parameter searched per condition over the same "
              f"{spec.budget} candidates w = " + ", ".join(f"{w:.3g}" for w in spec.grid()) +
-             f" rad/s (laws: {', '.join(spec.tuned_laws)}), chosen by the mean steady error on "
-             f"{spec.tuning_seeds} tuning seed(s) ({TUNING_SEED0}...), reported on the held-out seeds 0..{spec.seeds - 1}.",
+             f" rad/s (laws: {', '.join(spec.tuned_laws)}), by successive halving: every candidate on tuning seed "
+             f"{TUNING_SEED0}, the best {spec.survivors()} also on the other {spec.tuning_seeds - 1} tuning seed(s), the "
+             f"smallest mean steady error over all {spec.tuning_seeds} chosen; reported on the held-out seeds "
+             f"0..{spec.seeds - 1} (a held-out run whose parameters are the frozen rule's is the frozen run itself, "
+             "run once).",
              "- `true_velocity` reads the plant's velocity: not realizable; the ideal sensor, **not** an upper bound "
              "on accuracy (a law can track better with an estimate than with the true velocity).",
              ""]
@@ -915,12 +1028,12 @@ def format_markdown(spec: BenchmarkSpec, rows: list[dict], frozen: dict, chosen:
             lines.append(f"| {e} | {law} | " + " | ".join(cells) + " |")
         search = {}
         for r in rows:
-            if r.get("table") == "search" and r["condition"] in conds[:2]:
+            if r.get("table") == "search" and r["condition"] in conds[:2] and int(r["seed"]) == TUNING_SEED0:
                 search.setdefault((r["estimator"], r["law"], r["condition"], float(r["bandwidth"])), []).append(
                     row_error(r))
         lines += ["", f"## Noise sensitivity against steady error (the Pareto fronts, `benchmark_pareto.png`)", "",
                   f"White-noise velocity gain RMS(e2_hat) / sigma (1/s, open loop, sigma = {NOISE_GAIN_STD:g} rad, at "
-                  f"{first}'s control period) and the mean steady error (mrad) on the tuning seeds in "
+                  f"{first}'s control period) and the steady error (mrad) on tuning seed {TUNING_SEED0} (every candidate ran on it) in "
                   + " and ".join(conds[:2]) + "; `frozen` = the rule's parameter.", "",
                   "| estimator | law | w (rad/s) | noise gain (1/s) | " + " | ".join(f"e {c} (mrad)" for c in conds[:2])
                   + " |", "|---|---|---:|---:|" + "---:|" * len(conds[:2])]
@@ -983,8 +1096,8 @@ PARETO_TOP = 1000.0
 
 
 def pareto(path: Path, spec: BenchmarkSpec, rows: list[dict], gains: dict, name: str) -> None:
-    """Per estimator family, across the search grid: the noise gain (x) against the mean steady error (y) on the
-    tuning seeds, one panel per condition of the first two (and per tuned law); the frozen rule's point marked."""
+    """Per estimator family, across the search grid: the noise gain (x) against the steady error (y) on the first
+    tuning seed (every candidate's), one panel per condition of the first two (and per tuned law); the frozen rule's point marked."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -993,8 +1106,8 @@ def pareto(path: Path, spec: BenchmarkSpec, rows: list[dict], gains: dict, name:
     conds = [c for c, _ in spec.conditions][:2]
     stats = cell_stats(rows)
     search: dict[tuple, list] = {}
-    for r in rows:
-        if r.get("table") == "search":
+    for r in rows:  # every candidate on the same seed (successive halving ran only the best half on the others)
+        if r.get("table") == "search" and int(r["seed"]) == TUNING_SEED0:
             search.setdefault((r["estimator"], r["law"], r["condition"], float(r["bandwidth"])), []).append(row_error(r))
     laws = list(spec.tuned_laws) or list(spec.laws[:1])
     fig, axes = plt.subplots(len(laws), len(conds), figsize=(6.2 * len(conds), 4.6 * len(laws)), squeeze=False)
@@ -1027,7 +1140,7 @@ def pareto(path: Path, spec: BenchmarkSpec, rows: list[dict], gains: dict, name:
             ax.set_ylim(top=PARETO_TOP * 1.6)
             ax.grid(True, which="both", alpha=0.3)
             ax.set_xlabel("white-noise velocity gain RMS(e2_hat)/sigma (1/s)")
-            ax.set_ylabel("steady max |e1| (mrad), mean over tuning seeds")
+            ax.set_ylabel(f"steady max |e1| (mrad), tuning seed {TUNING_SEED0}")
             ax.set_title(f"{c}, law {law}", fontsize=10)
             if i == 0 and j == 0 and ax.get_legend_handles_labels()[0]:
                 ax.legend(fontsize=7, loc="best")
@@ -1057,16 +1170,31 @@ def write_overlay(path: Path, spec: BenchmarkSpec, rows: list[dict], planned: di
     Labels are ``condition/estimator``; ``planned``: run name -> its :class:`vsc_robot.sweep.PlannedRun`.
     """
     from vsc_robot import testbed
+    from vsc_robot.build import batch_key, build, build_batch
     from vsc_robot.recording import write_sweep_recording
-    from vsc_robot.run import simulate_scenario
+    from vsc_robot.run import simulate_batch_setups, simulate_scenario
 
-    runs = []
-    for c, e, r in best_runs(spec, rows):
+    best = best_runs(spec, rows)
+    # Simulated again in lockstep batches (bit for bit each run alone, tested in test_sweep): a single run's
+    # loop costs ~3x a batched run's per step, and these runs were most of the recording's time.
+    groups: dict[tuple, list[int]] = {}
+    for i, (_, _, r) in enumerate(best):
         p = planned[r["run"]]
-        traj = (testbed.run_controller(p.scenario, testbed.load_controller(p.controller, p.scenario))
-                if p.controller else simulate_scenario(p.scenario))
-        runs.append((f"{c}/{e}", traj, {"condition": c, "estimator": e, "law": r["law"],
-                                          "tracking_error_max": _max_metric(r, "tracking_error_max")}))
+        groups.setdefault(("alone", i) if p.controller else batch_key(p.scenario), []).append(i)
+    trajs: dict[int, Any] = {}
+    for members in groups.values():
+        ps = [planned[best[i][2]["run"]] for i in members]
+        if ps[0].controller:
+            trajs[members[0]] = testbed.run_controller(ps[0].scenario, testbed.load_controller(ps[0].controller,
+                                                                                              ps[0].scenario))
+        elif len(ps) == 1:
+            trajs[members[0]] = simulate_scenario(ps[0].scenario)
+        else:
+            for i, traj in zip(members, simulate_batch_setups(build_batch([build(p.scenario) for p in ps]))):
+                trajs[i] = traj
+    runs = [(f"{c}/{e}", trajs[i], {"condition": c, "estimator": e, "law": r["law"],
+                                    "tracking_error_max": _max_metric(r, "tracking_error_max")})
+            for i, (c, e, r) in enumerate(best) if not isinstance(trajs[i], Exception)]
     if runs:
         write_sweep_recording(path, runs, name=name)
 
@@ -1093,7 +1221,13 @@ def cmd_benchmark(args) -> int:
           f"{res['failed']} failed; {res['seeds']} seeds per cell, protocols frozen and tuned) in "
           f"{res['wall_time_s']:.1f} s wall; {res['run_steps']:,} run-steps"
           + (f", {res['us_per_run_step']:.2f} us per run-step = {ratio:.2f} x a bare mj_step "
-             f"({res['bare_mj_step_us']:.2f} us, this process)" if ratio else ""))
+             f"({res['bare_mj_step_us']:.2f} us, this process)" if ratio else "")
+          + (f"; {res['physics_steps']:,} physics steps (a run-step is control_dt / physics_dt of them), "
+             f"{res['us_per_physics_step']:.2f} us "
+             f"wall per physics step = {res['us_per_physics_step'] / res['bare_mj_step_us']:.2f} x a bare mj_step"
+             if res.get("us_per_physics_step") else ""))
+    if res["quick"]:
+        print(f"--quick (a first look, not the benchmark): {quick_text()}")
     print(f"recording: {res['recording']}")
     print(f"wrote {d}/benchmark.csv, benchmark.md, benchmark_heatmap.png, benchmark_pareto.png" +
           (", benchmark.rrd" if (d / "benchmark.rrd").exists() else ""))
@@ -1118,8 +1252,7 @@ def register_cli(subparsers):
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://10.0.0.5:8786")
     p.add_argument("--batch", type=int, help="runs per lockstep batch (default: [benchmark].batch or 8)")
     p.add_argument("--quick", action="store_true",
-                   help=f"a first look: the first {QUICK['conditions']} conditions, {QUICK['seeds']} seeds, a "
-                        f"{QUICK['budget']}-point search (into OUT/benchmarks/<name>_quick/)")
+                   help=f"a first look in under a minute: {quick_text()} (into OUT/benchmarks/<name>_quick/)")
     p.add_argument("--no-recording", action="store_true",
                    help="skip benchmark.rrd (an earlier run's is removed, and the command says so)")
     p.add_argument("--controller", action="append", metavar="FILE.py:NAME",

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 import tomllib
 import types
@@ -574,11 +575,19 @@ def _refuse_config(where: str):
                         f"[{where}.<kind>] table")
 
 
+@functools.lru_cache(maxsize=None)
+def type_hints(cls: type) -> dict:
+    """``typing.get_type_hints(cls)``, once per class: a class's annotations do not change, and evaluating
+    them (string annotations under ``from __future__ import annotations``) cost ~2 ms per scenario built,
+    most of a benchmark's planning time."""
+    return typing.get_type_hints(cls)
+
+
 def build_dataclass(cls: type, raw: Any, where: str) -> Any:
     if not isinstance(raw, dict):
         raise ScenarioError(f"{where or 'scenario'}: expected a table, got {raw!r}")
     raw, plugin_config = _plugin_tables(cls, raw, where)
-    hints = typing.get_type_hints(cls)
+    hints = type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(raw) - names)
     if unknown:
@@ -851,7 +860,7 @@ def apply_overrides(raw: dict[str, Any], overrides: dict[str, Any], root: type |
                                     "in [estimator])")
             if part not in names:
                 raise ScenarioError(f"{dotted}: unknown field '{part}' (allowed: {', '.join(sorted(names))})")
-            tp = typing.get_type_hints(cls)[part]
+            tp = type_hints(cls)[part]
             if k == len(parts) - 1:
                 if dataclasses.is_dataclass(tp):
                     raise ScenarioError(f"{dotted}: is a section; set one of its fields")
