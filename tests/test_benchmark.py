@@ -238,8 +238,15 @@ def test_the_benchmark_runs_both_protocols_end_to_end_with_the_new_rows_interval
     by = {}
     for r in rows:
         by.setdefault((r["protocol"], r["table"]), []).append(r)
-    # frozen: 5 estimators x 1 law x 2 conditions x 2 seeds steady, and 2 transient starts x 2 seeds.
-    assert len(by["frozen", "steady"]) == 20 and len(by["frozen", "transient"]) == 20
+    # frozen: 5 estimators x 1 law x 2 conditions x 2 seeds steady, and 3 transient starts x 2 seeds.
+    assert len(by["frozen", "steady"]) == 20 and len(by["frozen", "transient"]) == 30
+    # The mid-run pulse (on the plant only) leaves an error far above the steady one, in every estimator's run.
+    for e in {r["estimator"] for r in rows}:
+        pulse = [float(r["tracking_error_max_1"]) for r in by["frozen", "transient"] if r["kind"] == "pulse"
+                 and r["estimator"] == e]
+        calm = [float(r["tracking_error_max_1"]) for r in by["frozen", "steady"] if r["estimator"] == e
+                and r["condition"] == "clean"]
+        assert len(pulse) == 2 and min(pulse) > 2 * max(calm), (e, pulse, calm)
     # tuned: the same budget for every family (2 candidates x 1 tuning seed per condition), chosen on tuning seeds,
     # reported on the held-out seeds; true_velocity has no parameter and is not searched.
     search = by["tuned", "search"]
@@ -378,7 +385,7 @@ def test_a_users_controller_is_a_row_judged_like_the_others_with_the_same_start_
     d = out / "benchmarks" / "bm"
     with open(d / "benchmark.csv", newline="") as fh:
         user = [r for r in csv.DictReader(fh) if r["estimator"] == "user"]
-    assert len(user) == 8 and all(r["status"] == "ok" for r in user)  # 2 conditions x 2 seeds + 2 starts x 2 seeds
+    assert len(user) == 10 and all(r["status"] == "ok" for r in user)  # 2 conditions x 2 seeds + 3 starts x 2 seeds
     raw, spec = _raw_spec(f)
     for r in (x for x in user if x["table"] == "steady"):
         ov = {**dict(spec.conditions)[r["condition"]], **benchmark.start_overrides(spec, int(r["seed"]), 2)}
@@ -388,12 +395,12 @@ def test_a_users_controller_is_a_row_judged_like_the_others_with_the_same_start_
                                    rtol=1e-12)
     md = (d / "benchmark.md").read_text()
     assert "| user | my_controller:make |" in md and "*judged* condition's designer view" in md
-    n = 8 + 8  # high_gain + computed_torque's 8 runs and the user's 8
+    n = 10 + 10  # high_gain + computed_torque's 10 runs and the user's 10
     assert main(args) == 0
     assert f"{n} runs (0 executed, {n} reused" in capsys.readouterr().out
     src.write_text(src.read_text() + "\n# edited\n")
     assert main(args) == 0
-    assert f"{n} runs (8 executed, 8 reused" in capsys.readouterr().out
+    assert f"{n} runs (10 executed, 10 reused" in capsys.readouterr().out
 
 
 def test_a_bad_controller_for_the_benchmark_stops_before_anything_is_written(tmp_path, capsys):

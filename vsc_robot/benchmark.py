@@ -56,8 +56,10 @@ window maximum falls in the window's first 1 %.
 **The transient, separately** (``transient`` table): the same pairs from an unknown initial velocity
 (joint 1 at ``transient_velocity`` rad/s, the estimate at 0) and from the thesis' position offset
 (joint 1 ``transient_offset`` rad off the path, the estimate from the first measurement), on the
-first condition: peak torque and peak error over ``transient_duration`` s. (A mid-run disturbance is
-not in the simulator's plumbing.)
+first condition: peak torque and peak error over ``transient_duration`` s; and from the path with a
+mid-run disturbance (``pulse``: a torque pulse of ``transient_pulse`` N m on joint 1 for
+``transient_pulse_duration`` s at the run's middle, on the plant only -- :mod:`vsc_robot.disturbance`;
+the controller sees only its effect on the joint angles).
 
 **Statistics.** Every cell is over ``seeds`` seeds (the sensor's noise and the initial jitter are
 drawn from them): the mean and a 95 % Student-t interval, mean +- t(0.975, n-1) s / sqrt(n); the
@@ -99,7 +101,7 @@ from vsc_robot.scenario import ESTIMATOR_KINDS, LAW_KINDS, Scenario, apply_overr
 
 BENCHMARK_KEYS = ("estimators", "laws", "conditions", "tuning", "name", "parallel", "batch", "seeds",
                   "tuning_seeds", "budget", "tuned_bandwidth", "tuned_laws", "jitter", "transient_duration",
-                  "transient_velocity", "transient_offset")
+                  "transient_velocity", "transient_offset", "transient_pulse", "transient_pulse_duration")
 #: Law labels: a law kind, or the thesis' law with the continuous switching.
 LAW_LABELS = {**{k: {"controller.law": k} for k in LAW_KINDS},
               "oh1994": {"controller.law": "oh1994", "controller.switching": "sgn"},
@@ -151,6 +153,8 @@ class BenchmarkSpec:
         transient_duration: Length of the transient runs, s.
         transient_velocity: Joint 1's unknown initial velocity error, rad/s.
         transient_offset: Joint 1's initial position offset (the thesis' start), rad.
+        transient_pulse: Joint 1's mid-run torque pulse, N m (on the plant, at transient_duration / 2).
+        transient_pulse_duration: Its length, s.
     """
 
     estimators: tuple[str, ...]
@@ -170,6 +174,8 @@ class BenchmarkSpec:
     transient_duration: float = 2.0
     transient_velocity: float = 1.0
     transient_offset: float = 0.2
+    transient_pulse: float = 20.0
+    transient_pulse_duration: float = 0.02
 
     def pairs(self) -> list[tuple[str, str]]:
         """The table's rows: (estimator, law) for every built-in pair, then ("user", label) per user's controller."""
@@ -267,7 +273,9 @@ def parse_spec(table: Any) -> BenchmarkSpec:
                          jitter=_float(table, "jitter", 1e-6, 0.0),
                          transient_duration=_float(table, "transient_duration", 2.0, 0.0, strict=True),
                          transient_velocity=_float(table, "transient_velocity", 1.0, 0.0),
-                         transient_offset=_float(table, "transient_offset", 0.2, 0.0))
+                         transient_offset=_float(table, "transient_offset", 0.2, 0.0),
+                         transient_pulse=_float(table, "transient_pulse", 20.0, 0.0),
+                         transient_pulse_duration=_float(table, "transient_pulse_duration", 0.02, 0.0))
 
 
 #: What ``--quick`` changes: a first look in under a minute on 2 cores -- the first two conditions, 2 seeds (the
@@ -397,7 +405,8 @@ def start_overrides(spec: BenchmarkSpec, seed: int, n: int, table: str = "steady
     """The same start for every run: the seed, the first-measurement estimate, the initial error.
 
     ``table`` "steady": on the path up to the seed's jitter; "transient": ``kind`` "velocity" (joint 1 at
-    ``transient_velocity`` rad/s) or "offset" (joint 1 ``transient_offset`` rad off the path).
+    ``transient_velocity`` rad/s), "offset" (joint 1 ``transient_offset`` rad off the path) or "pulse" (on the
+    path; joint 1's torque pulse in the run's middle, on the plant).
     """
     rng = np.random.default_rng([int(seed), 20261221])
     e0 = np.zeros(2 * n)
@@ -406,15 +415,20 @@ def start_overrides(spec: BenchmarkSpec, seed: int, n: int, table: str = "steady
     if table == "transient":
         if kind == "velocity":
             e0[1] += spec.transient_velocity
-        else:
+        elif kind == "offset":
             e0[0] += spec.transient_offset
+        if kind == "pulse":  # the plant's [disturbance]: the controller is not told
+            torque = [0.0] * n
+            torque[0] = spec.transient_pulse
+            ov.update({"disturbance.torque": torque, "disturbance.start": spec.transient_duration / 2,
+                       "disturbance.duration": spec.transient_pulse_duration})
         ov.update({"sim.duration": spec.transient_duration, "sim.window": [0.0, spec.transient_duration],
                    "sim.ultimate_start": 0.0})
     ov["initial.e0"] = [float(x) for x in e0]
     return ov
 
 
-TRANSIENT_KINDS = ("velocity", "offset")
+TRANSIENT_KINDS = ("velocity", "offset", "pulse")
 
 
 def check_steady_window(raw: dict, spec: BenchmarkSpec) -> tuple[float, float]:
@@ -971,7 +985,9 @@ def format_markdown(spec: BenchmarkSpec, rows: list[dict], frozen: dict, chosen:
              f"- **Transient (condition {first}, {spec.transient_duration:g} s):** `velocity` = on the path with an "
              f"unknown initial velocity error of {spec.transient_velocity:g} rad/s on joint 1 (estimate 0); `offset` = "
              f"joint 1 {spec.transient_offset:g} rad off the path (the thesis' start), the estimate from the first "
-             "measurement. (A mid-run disturbance is not in the simulator's plumbing.)",
+             f"measurement; `pulse` = on the path, a {spec.transient_pulse:g} N m torque pulse on joint 1 for "
+             f"{spec.transient_pulse_duration * 1e3:g} ms at t = {spec.transient_duration / 2:g} s, on the plant only "
+             "(the controller sees its effect on the joint angles, not the pulse).",
              f"- **Statistics:** each cell is the {ci} (Student t; the seed draws the sensor noise and a "
              f"{spec.jitter:g} rad rms initial jitter, which exposes the discontinuous loops' sensitivity to "
              "last-bit changes). Differences inside the intervals are ties.",

@@ -11,6 +11,7 @@ import numpy as np
 from vsc_robot import estimators, laws, models, paths, tuning
 from vsc_robot import sensor as sensor_mod
 from vsc_robot.controller import Composition, CompositionBatch
+from vsc_robot.disturbance import TorquePulse
 from vsc_robot.estimators import ehgo, eso, kalman, levant
 from vsc_robot.estimators.eso import EsoParams
 from vsc_robot.estimators.finite_difference import FiniteDifferenceParams
@@ -246,6 +247,7 @@ def build_rig(s: Scenario) -> Rig:
     plant = Plant(plant_xml(s))
     n = plant.n_joints
     validate_dims(s, n)
+    plant.disturbance = TorquePulse.from_specs([s.disturbance], n, s.control_dt)  # the plant's, never the controller's
     nominal = nominal_model(s)
     path = paths.from_spec(s.path)
     h = s.control_dt
@@ -328,4 +330,6 @@ def build_batch(setups: list[Setup]) -> BatchSetup:
         raise ValueError(f"build_batch: the runs differ in {len(keys)} batch keys (model, time steps, horizon, "
                          "undamped friction)")
     plant = BatchPlant(models.compose_batch([_plant_root(st.scenario) for st in setups]), len(setups))
+    plant.disturbance = TorquePulse.from_specs([st.scenario.disturbance for st in setups], plant.n_joints,
+                                               setups[0].scenario.control_dt)
     return BatchSetup(tuple(setups), plant, CompositionBatch([st.controller for st in setups]))

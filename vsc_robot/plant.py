@@ -35,6 +35,9 @@ class Plant:
                              f"nv={self.model.nv}, nu={self.model.nu}")
         self.n_joints = self.model.nv
         self.dt = float(self.model.opt.timestep)
+        #: A disturbance block on this plant (:class:`vsc_robot.disturbance.TorquePulse`) or None; the stepper
+        #: threads it between the physics steps.
+        self.disturbance = None
         # Views into MuJoCo's buffers, so the hot loop does no attribute lookups.
         self.qpos = self.data.qpos
         self.qvel = self.data.qvel
@@ -54,8 +57,13 @@ class Plant:
         mujoco.mj_step(self.model, self.data, n_substeps)
 
     def stepper(self, n_substeps: int = 1):
-        """A callable doing ``n_substeps`` physics steps with the controls in ``ctrl`` (bound once, for the loop)."""
-        return functools.partial(mujoco.mj_step, self.model, self.data, n_substeps)
+        """A callable doing ``n_substeps`` physics steps with the controls in ``ctrl`` (bound once, for the loop);
+        with a :attr:`disturbance`, its pulse is applied over the control steps it covers."""
+        step = functools.partial(mujoco.mj_step, self.model, self.data, n_substeps)
+        if self.disturbance is None:
+            return step
+        return self.disturbance.wrap(step, self.data.qfrc_applied.reshape(1, self.n_joints), self.data,
+                                     n_substeps * self.dt)
 
     def advance(self, n_substeps: int = 1) -> None:
         """``n_substeps`` physics steps with the controls already in ``ctrl``."""
@@ -139,6 +147,7 @@ class BatchPlant:
         self.n_runs = n_runs
         self.n_joints = m.nv // n_runs
         self.dt = float(m.opt.timestep)
+        self.disturbance = None  # as Plant.disturbance, for the R runs
         self.qpos = self.data.qpos.reshape(n_runs, self.n_joints)
         self.qvel = self.data.qvel.reshape(n_runs, self.n_joints)
         self.ctrl = self.data.ctrl.reshape(n_runs, self.n_joints)
@@ -155,8 +164,13 @@ class BatchPlant:
         mujoco.mj_forward(self.model, self.data)
 
     def stepper(self, n_substeps: int = 1):
-        """A callable doing ``n_substeps`` physics steps with the controls in ``ctrl`` (bound once, for the loop)."""
-        return functools.partial(mujoco.mj_step, self.model, self.data, n_substeps)
+        """A callable doing ``n_substeps`` physics steps with the controls in ``ctrl`` (bound once, for the loop),
+        threading the runs' :attr:`disturbance` as :meth:`Plant.stepper` does."""
+        step = functools.partial(mujoco.mj_step, self.model, self.data, n_substeps)
+        if self.disturbance is None:
+            return step
+        return self.disturbance.wrap(step, self.data.qfrc_applied.reshape(self.n_runs, self.n_joints), self.data,
+                                     n_substeps * self.dt)
 
     def advance(self, n_substeps: int = 1) -> None:
         """``n_substeps`` physics steps with the controls already in ``ctrl``."""

@@ -98,6 +98,23 @@ class ActuatorSpec:
 
 
 @dataclass(frozen=True)
+class DisturbanceSpec:
+    """A torque pulse on the true plant in the middle of a run (:mod:`vsc_robot.disturbance`; the controller is
+    not told).
+
+    Attributes:
+        torque: Pulse torque on the joints, N m: one value or one per joint; 0 = none. An external torque
+            beside the actuators (MuJoCo ``qfrc_applied``), not limited by ``plant.torque_limit``.
+        start: Its start, s (>= 0); it covers the control instants in [start, start + duration).
+        duration: Its length, s (>= 0; 0 = none).
+    """
+
+    torque: float | Vec = 0.0                # N m, one value or one per joint; 0 = none
+    start: float = 0.0                       # s
+    duration: float = 0.0                    # s; 0 = none
+
+
+@dataclass(frozen=True)
 class NominalSpec:
     """The controller's nominal model (Pinocchio) and the payload range it assumes.
 
@@ -395,6 +412,7 @@ class Scenario:
     initial: InitialSpec = field(default_factory=InitialSpec)
     sensor: SensorSpec = field(default_factory=SensorSpec)
     sim: SimSpec = field(default_factory=SimSpec)
+    disturbance: DisturbanceSpec = field(default_factory=DisturbanceSpec)
 
     @property
     def control_dt(self) -> float:
@@ -628,9 +646,14 @@ def validate(s: Scenario) -> Scenario:
             ("plant.armature", p.armature, lambda x: x >= 0, ">= 0 kg m^2"),
             ("plant.link_mass_error", p.link_mass_error, lambda x: -1 < x <= 1, "in (-1, 1] (a fraction)"),
             ("actuator.time_constant", s.actuator.time_constant, lambda x: x >= 0, ">= 0 s (0 = no lag)"),
-            ("actuator.slew_limit", s.actuator.slew_limit, lambda x: x >= 0, ">= 0 N m/s (0 = none)")):
+            ("actuator.slew_limit", s.actuator.slew_limit, lambda x: x >= 0, ">= 0 N m/s (0 = none)"),
+            ("disturbance.torque", s.disturbance.torque, math.isfinite, "a finite torque, N m")):
         check_field(all(ok(x) for x in _values(value)), where, f"{allowed}, one value or one per joint",
                     _shown(value))
+    check_field(math.isfinite(s.disturbance.start) and s.disturbance.start >= 0, "disturbance.start", ">= 0 s",
+                s.disturbance.start)
+    check_field(math.isfinite(s.disturbance.duration) and s.disturbance.duration >= 0, "disturbance.duration",
+                ">= 0 s (0 = none)", s.disturbance.duration)
     check_field(all(x > 0 for x in p.torque_limit), "plant.torque_limit", "> 0 N m per joint (empty: none)",
                 list(p.torque_limit))
     n = s.nominal
@@ -780,7 +803,7 @@ def per_joint(value: float | Vec, n_joints: int) -> Vec:
 ONE_OR_PER_JOINT = ("plant.joint_damping", "plant.coulomb_friction", "plant.armature", "plant.link_mass_error",
                     "actuator.time_constant", "actuator.slew_limit", "nominal.armature", "nominal.armature_uncertainty",
                     "nominal.coulomb_friction", "nominal.coulomb_friction_uncertainty", "nominal.viscous_friction",
-                    "nominal.viscous_friction_uncertainty", "nominal.link_mass_uncertainty")
+                    "nominal.viscous_friction_uncertainty", "nominal.link_mass_uncertainty", "disturbance.torque")
 
 
 def validate_dims(s: Scenario, n_joints: int) -> None:
