@@ -238,8 +238,15 @@ def test_the_benchmark_runs_both_protocols_end_to_end_with_the_new_rows_interval
     by = {}
     for r in rows:
         by.setdefault((r["protocol"], r["table"]), []).append(r)
-    # frozen: 5 estimators x 1 law x 2 conditions x 2 seeds steady, and 2 transient starts x 2 seeds.
-    assert len(by["frozen", "steady"]) == 20 and len(by["frozen", "transient"]) == 20
+    # frozen: 5 estimators x 1 law x 2 conditions x 2 seeds steady, and 3 transient starts x 2 seeds.
+    assert len(by["frozen", "steady"]) == 20 and len(by["frozen", "transient"]) == 30
+    # The mid-run pulse (on the plant only) leaves an error far above the steady one, in every estimator's run.
+    for e in {r["estimator"] for r in rows}:
+        pulse = [float(r["tracking_error_max_1"]) for r in by["frozen", "transient"] if r["kind"] == "pulse"
+                 and r["estimator"] == e]
+        calm = [float(r["tracking_error_max_1"]) for r in by["frozen", "steady"] if r["estimator"] == e
+                and r["condition"] == "clean"]
+        assert len(pulse) == 2 and min(pulse) > 2 * max(calm), (e, pulse, calm)
     # tuned: the same budget for every family (2 candidates x 1 tuning seed per condition), chosen on tuning seeds,
     # reported on the held-out seeds; true_velocity has no parameter and is not searched.
     search = by["tuned", "search"]
@@ -292,8 +299,54 @@ def test_the_interval_is_students_and_ties_are_overlaps():
 def test_the_quick_form_keeps_the_protocols_on_fewer_conditions_seeds_and_candidates():
     _, spec = _shipped()
     q = benchmark.quick(spec)
-    assert (q.seeds, q.tuning_seeds, len(q.grid())) == (3, 1, 3) and [c for c, _ in q.conditions] == ["clean", "noise"]
+    assert (q.seeds, q.tuning_seeds, len(q.grid())) == (2, 1, 3) and [c for c, _ in q.conditions] == ["clean", "noise"]
     assert q.estimators == spec.estimators and q.laws == spec.laws and q.tuned_pairs()  # the same rows, both protocols
+    assert q.transient_duration == 1.0
+    # A shorter steady window, its start still the rule's (3 s = 6 error time constants of the sliding laws).
+    raw, _ = _shipped()
+    s = scenario.from_dict(benchmark.quick_raw(raw))
+    assert s.window == (3.0, 4.0) and s.sim.duration == 4.0
+    benchmark.check_steady_window(benchmark.quick_raw(raw), q)
+
+
+def test_the_search_grid_hits_the_rules_values_exactly_and_halving_keeps_the_best_half():
+    _, spec = _shipped()
+    grid = spec.grid()
+    assert 200.0 in grid and grid[0] == 50.0 and grid[-1] == spec.tuned_bandwidth[1]
+    assert spec.survivors() == math.ceil(spec.budget / 2)
+    # Round 1 errors on the first tuning seed: the best half survive (a failed candidate is out), in grid order.
+    errs = {w: abs(math.log(w / 400.0)) for w in grid}
+    rows = [{"table": "search", "estimator": "eso", "law": "oh1994", "condition": "clean", "seed":
+             benchmark.TUNING_SEED0, "bandwidth": w, "status": "ok" if w != 400.0 else "failed",
+             "tracking_error_max_1": errs[w], "tracking_error_max_2": 0.0} for w in grid]
+    keep = benchmark.survivors(spec, rows)[("eso", "oh1994", "clean")]
+    assert keep == sorted(sorted((w for w in grid if w != 400.0), key=lambda w: (errs[w], w))[:spec.survivors()])
+    # select: only the candidates run on every tuning seed compete, by their mean.
+    second = [{**r, "seed": benchmark.TUNING_SEED0 + 1, "tracking_error_max_1": 10.0 if r["bandwidth"] == keep[0]
+               else 0.0} for r in rows if r["bandwidth"] in keep]
+    chosen = benchmark.select(spec, rows + second)[("eso", "oh1994", "clean")]
+    means = {w: (errs[w] + (10.0 if w == keep[0] else 0.0)) / 2 for w in keep}
+    assert chosen == min(means, key=means.get) and chosen != 400.0
+
+
+def test_a_held_out_run_with_the_frozen_rules_parameters_is_the_frozen_run_run_once():
+    raw, spec = _shipped()
+    small = benchmark.BenchmarkSpec(("eso", "kalman"), ("oh1994",), spec.conditions[:1], spec.tuning, seeds=2,
+                                    budget=spec.budget, tuned_bandwidth=spec.tuned_bandwidth)
+    runs, frozen = benchmark.plan(raw, small)
+    # The ESO's rule is w0 = 1/eps = 200 rad/s, a grid point: its tuned runs at 200 are the frozen runs.
+    chosen = {("eso", "oh1994", "clean"): 200.0, ("kalman", "oh1994", "clean"): 200.0}
+    tuned, aliases = benchmark.plan_tuned(raw, small, frozen, chosen, runs)
+    assert {p["estimator"] for p, _ in aliases} == {"eso"} and len(aliases) == 2 * (1 + 2)  # steady + 2 transients
+    by_name = {r.name: r for r in runs}
+    for point, src in aliases:
+        assert by_name[src].point["protocol"] == "frozen" and by_name[src].point["seed"] == point["seed"]
+    assert {r.point["estimator"] for r in tuned} == {"kalman"}  # the Kalman filter's frozen R is not a grid point
+    rows = [{"run": r.name, **r.point, "status": "ok"} for r in runs]
+    copied = benchmark.alias_rows(rows, aliases)
+    assert [(r["protocol"], r["bandwidth"]) for r in copied] == [("tuned", 200.0)] * len(aliases)
+    # Without the rule's value on the grid nothing is aliased.
+    assert not benchmark.plan_tuned(raw, small, frozen, {("eso", "oh1994", "clean"): 400.0}, runs)[1]
 
 
 @pytest.mark.parametrize("edit, field", [
@@ -332,7 +385,7 @@ def test_a_users_controller_is_a_row_judged_like_the_others_with_the_same_start_
     d = out / "benchmarks" / "bm"
     with open(d / "benchmark.csv", newline="") as fh:
         user = [r for r in csv.DictReader(fh) if r["estimator"] == "user"]
-    assert len(user) == 8 and all(r["status"] == "ok" for r in user)  # 2 conditions x 2 seeds + 2 starts x 2 seeds
+    assert len(user) == 10 and all(r["status"] == "ok" for r in user)  # 2 conditions x 2 seeds + 3 starts x 2 seeds
     raw, spec = _raw_spec(f)
     for r in (x for x in user if x["table"] == "steady"):
         ov = {**dict(spec.conditions)[r["condition"]], **benchmark.start_overrides(spec, int(r["seed"]), 2)}
@@ -342,12 +395,12 @@ def test_a_users_controller_is_a_row_judged_like_the_others_with_the_same_start_
                                    rtol=1e-12)
     md = (d / "benchmark.md").read_text()
     assert "| user | my_controller:make |" in md and "*judged* condition's designer view" in md
-    n = 8 + 8  # high_gain + computed_torque's 8 runs and the user's 8
+    n = 10 + 10  # high_gain + computed_torque's 10 runs and the user's 10
     assert main(args) == 0
     assert f"{n} runs (0 executed, {n} reused" in capsys.readouterr().out
     src.write_text(src.read_text() + "\n# edited\n")
     assert main(args) == 0
-    assert f"{n} runs (8 executed, 8 reused" in capsys.readouterr().out
+    assert f"{n} runs (10 executed, 10 reused" in capsys.readouterr().out
 
 
 def test_a_bad_controller_for_the_benchmark_stops_before_anything_is_written(tmp_path, capsys):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 import tomllib
 import types
@@ -94,6 +95,23 @@ class ActuatorSpec:
 
     time_constant: float | Vec = 0.0         # s, first-order lag, one value or one per joint; 0 = none
     slew_limit: float | Vec = 0.0            # N m/s, one value or one per joint; 0 = none
+
+
+@dataclass(frozen=True)
+class DisturbanceSpec:
+    """A torque pulse on the true plant in the middle of a run (:mod:`vsc_robot.disturbance`; the controller is
+    not told).
+
+    Attributes:
+        torque: Pulse torque on the joints, N m: one value or one per joint; 0 = none. An external torque
+            beside the actuators (MuJoCo ``qfrc_applied``), not limited by ``plant.torque_limit``.
+        start: Its start, s (>= 0); it covers the control instants in [start, start + duration).
+        duration: Its length, s (>= 0; 0 = none).
+    """
+
+    torque: float | Vec = 0.0                # N m, one value or one per joint; 0 = none
+    start: float = 0.0                       # s
+    duration: float = 0.0                    # s; 0 = none
 
 
 @dataclass(frozen=True)
@@ -350,6 +368,7 @@ class Scenario:
     initial: InitialSpec = field(default_factory=InitialSpec)
     sensor: SensorSpec = field(default_factory=SensorSpec)
     sim: SimSpec = field(default_factory=SimSpec)
+    disturbance: DisturbanceSpec = field(default_factory=DisturbanceSpec)
 
     @property
     def control_dt(self) -> float:
@@ -556,11 +575,19 @@ def _refuse_config(where: str):
                         f"[{where}.<kind>] table")
 
 
+@functools.lru_cache(maxsize=None)
+def type_hints(cls: type) -> dict:
+    """``typing.get_type_hints(cls)``, once per class: a class's annotations do not change, and evaluating
+    them (string annotations under ``from __future__ import annotations``) cost ~2 ms per scenario built,
+    most of a benchmark's planning time."""
+    return typing.get_type_hints(cls)
+
+
 def build_dataclass(cls: type, raw: Any, where: str) -> Any:
     if not isinstance(raw, dict):
         raise ScenarioError(f"{where or 'scenario'}: expected a table, got {raw!r}")
     raw, plugin_config = _plugin_tables(cls, raw, where)
-    hints = typing.get_type_hints(cls)
+    hints = type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(raw) - names)
     if unknown:
@@ -599,9 +626,14 @@ def validate(s: Scenario) -> Scenario:
             ("plant.armature", p.armature, lambda x: x >= 0, ">= 0 kg m^2"),
             ("plant.link_mass_error", p.link_mass_error, lambda x: -1 < x <= 1, "in (-1, 1] (a fraction)"),
             ("actuator.time_constant", s.actuator.time_constant, lambda x: x >= 0, ">= 0 s (0 = no lag)"),
-            ("actuator.slew_limit", s.actuator.slew_limit, lambda x: x >= 0, ">= 0 N m/s (0 = none)")):
+            ("actuator.slew_limit", s.actuator.slew_limit, lambda x: x >= 0, ">= 0 N m/s (0 = none)"),
+            ("disturbance.torque", s.disturbance.torque, math.isfinite, "a finite torque, N m")):
         check_field(all(ok(x) for x in _values(value)), where, f"{allowed}, one value or one per joint",
                     _shown(value))
+    check_field(math.isfinite(s.disturbance.start) and s.disturbance.start >= 0, "disturbance.start", ">= 0 s",
+                s.disturbance.start)
+    check_field(math.isfinite(s.disturbance.duration) and s.disturbance.duration >= 0, "disturbance.duration",
+                ">= 0 s (0 = none)", s.disturbance.duration)
     check_field(all(x > 0 for x in p.torque_limit), "plant.torque_limit", "> 0 N m per joint (empty: none)",
                 list(p.torque_limit))
     n = s.nominal
@@ -739,7 +771,7 @@ def per_joint(value: float | Vec, n_joints: int) -> Vec:
 ONE_OR_PER_JOINT = ("plant.joint_damping", "plant.coulomb_friction", "plant.armature", "plant.link_mass_error",
                     "actuator.time_constant", "actuator.slew_limit", "nominal.armature", "nominal.armature_uncertainty",
                     "nominal.coulomb_friction", "nominal.coulomb_friction_uncertainty", "nominal.viscous_friction",
-                    "nominal.viscous_friction_uncertainty", "nominal.link_mass_uncertainty")
+                    "nominal.viscous_friction_uncertainty", "nominal.link_mass_uncertainty", "disturbance.torque")
 
 
 def validate_dims(s: Scenario, n_joints: int) -> None:
@@ -808,7 +840,7 @@ def apply_overrides(raw: dict[str, Any], overrides: dict[str, Any], root: type |
                 raise moved_error(dotted)
             if part not in names:
                 raise ScenarioError(f"{dotted}: unknown field '{part}' (allowed: {', '.join(sorted(names))})")
-            tp = typing.get_type_hints(cls)[part]
+            tp = type_hints(cls)[part]
             if k == len(parts) - 1:
                 if dataclasses.is_dataclass(tp):
                     raise ScenarioError(f"{dotted}: is a section; set one of its fields")
