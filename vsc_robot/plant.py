@@ -70,8 +70,9 @@ class Plant:
         mujoco.mj_step(self.model, self.data, n_substeps)
 
     def c_step(self) -> tuple[int, int, int] | None:
-        """(address of MuJoCo's C ``mj_step``, of this model, of this data), for a compiled loop (see :func:`c_step`)."""
-        return c_step(self.model, self.data)
+        """(address of MuJoCo's C ``mj_step``, of this model, of this data), for a compiled loop (see :func:`c_step`);
+        None with a :attr:`disturbance`: its block is threaded by :meth:`stepper`, so the loop steps from Python."""
+        return None if self.disturbance is not None else c_step(self.model, self.data)
 
     def bare_step(self) -> None:
         """One ``mj_step`` with the current controls (benchmark baseline)."""
@@ -181,8 +182,9 @@ class BatchPlant:
         mujoco.mj_step(self.model, self.data, n_substeps)
 
     def c_step(self) -> tuple[int, int, int] | None:
-        """(address of MuJoCo's C ``mj_step``, of this model, of this data), for a compiled loop (see :func:`c_step`)."""
-        return c_step(self.model, self.data)
+        """(address of MuJoCo's C ``mj_step``, of this model, of this data), for a compiled loop (see :func:`c_step`);
+        None with a :attr:`disturbance`: its block is threaded by :meth:`stepper`, so the loop steps from Python."""
+        return None if self.disturbance is not None else c_step(self.model, self.data)
 
     def simulator_warnings(self) -> str:
         """MuJoCo's instability warnings raised so far ("" if none); any means the batch was reset."""
