@@ -64,10 +64,12 @@ def bench(name: str, sizes: list[int], duration: float, repeats: int) -> list[fl
             step.append(step_once())
             terms.append(terms_once()["floor"])
         loop_us, floor = min(loop), min(step) + min(terms)
+        per_repeat = sorted(lp / (st + tm) for lp, st, tm in zip(loop, step, terms))
         costs.append(loop_us)
         print(f"{name:16s} R={R:3d}: {loop_us:6.2f} us per run-step; floor {floor:5.2f} (batched mj_step "
               f"{min(step):.2f} + nominal terms {min(terms):.2f} per arm) -> {loop_us / floor:4.2f} x "
-              f"(target <= 1.5: {'met' if loop_us / floor <= 1.5 else 'NOT met'}); log {log_mb:.0f} MB")
+              f"(target <= 1.5: {'met' if loop_us / floor <= 1.5 else 'NOT met'}; within each repetition median "
+              f"{per_repeat[len(per_repeat) // 2]:.2f} x); log {log_mb:.0f} MB")
     return costs
 
 
