@@ -19,6 +19,25 @@ PER_JOINT = ("ultimate_tracking_error", "tracking_error_max", "tracking_error_ma
 TORQUE_HF_SPAN = 0.01
 
 
+def _col_max(a: np.ndarray) -> np.ndarray:
+    """``a.max(axis=0)`` of a (T, n) signal, one column at a time: the same values (a maximum does not depend
+    on the order), ~10x faster than numpy's axis-0 reduction over n = 2-7 columns (its inner loop is n long)."""
+    return np.array([a[:, j].max() for j in range(a.shape[1])]) if a.shape[0] else a.max(axis=0)
+
+
+def _col_argmax(a: np.ndarray) -> np.ndarray:
+    """``np.argmax(a, axis=0)`` one column at a time (the same first maxima), as :func:`_col_max`."""
+    return np.array([int(np.argmax(a[:, j])) for j in range(a.shape[1])], dtype=np.intp)
+
+
+def _rows_any(mask_of_column, n: int) -> np.ndarray:
+    """``np.any(m, axis=1)`` of the (T, n) mask whose column j is ``mask_of_column(j)``, one column at a time."""
+    out = mask_of_column(0).copy()
+    for j in range(1, n):
+        out |= mask_of_column(j)
+    return out
+
+
 def reaching_time(t: np.ndarray, sigma: np.ndarray, threshold: float) -> float | None:
     """First time after which every |sigma_i| stays below ``threshold``.
 
@@ -30,7 +49,7 @@ def reaching_time(t: np.ndarray, sigma: np.ndarray, threshold: float) -> float |
     Returns:
         The time in s, or None if the last sample is already outside.
     """
-    outside = np.any(np.abs(sigma) >= threshold, axis=1)
+    outside = _rows_any(lambda j: np.abs(sigma[:, j]) >= threshold, sigma.shape[1])
     if outside[-1]:
         return None
     idx = np.flatnonzero(outside)
@@ -160,7 +179,7 @@ def compute(traj: Trajectory, s: Scenario) -> dict:
         warnings.append(f"ultimate window [{t_u:.3g}, {t_end:g}] s is shorter than {MIN_WINDOW:g} s ({how}): "
                         f"ultimate_tracking_error needs sim.duration >= {t_u + MIN_WINDOW:.3g} s")
     else:
-        ult = np.abs(e1_all[traj.t >= t_u - 1e-12]).max(axis=0).tolist()
+        ult = _col_max(np.abs(e1_all[traj.t >= t_u - 1e-12])).tolist()
     if b - a < MIN_WINDOW - 1e-12:
         warnings.append(f"sim.window [{a:g}, {b:g}] s is shorter than {MIN_WINDOW:g} s: tracking_error_max says little")
     elif a < t_u - 1e-12 and t_end - t_u >= MIN_WINDOW:
@@ -182,8 +201,8 @@ def compute(traj: Trajectory, s: Scenario) -> dict:
         late = (traj.t >= peaking(s)) if peaking is not None else np.ones_like(traj.t, bool)
         err = (np.abs(traj.signals["e2_hat"] - traj.e2) if "e2_hat" in traj.signals
                else np.abs(traj.qd_hat - traj.qd))
-        est_err = (err[late] if late.any() else err).max(axis=0).tolist()
-        peak_est = np.abs(traj.qd_hat).max(axis=0).tolist()
+        est_err = _col_max(err[late] if late.any() else err).tolist()
+        peak_est = _col_max(np.abs(traj.qd_hat)).tolist()
     else:
         est_err = peak_est = None
     out = {
@@ -206,12 +225,12 @@ def compute(traj: Trajectory, s: Scenario) -> dict:
         "ultimate_window_rule": how,
         "n_joints": traj.n_joints,
         "ultimate_tracking_error": ult,
-        "tracking_error_max": e1.max(axis=0).tolist(),
+        "tracking_error_max": _col_max(e1).tolist(),
         "tracking_error_rms": np.sqrt((e1 ** 2).mean(axis=0)).tolist(),
-        "tracking_error_max_time": traj.t[w][np.argmax(e1, axis=0)].tolist() if e1.size else None,
-        "peak_velocity": np.abs(traj.qd).max(axis=0).tolist(),
+        "tracking_error_max_time": traj.t[w][_col_argmax(e1)].tolist() if e1.size else None,
+        "peak_velocity": _col_max(np.abs(traj.qd)).tolist(),
         "peak_velocity_estimate": peak_est,
-        "peak_torque": np.abs(traj.tau).max(axis=0).tolist(),
+        "peak_torque": _col_max(np.abs(traj.tau)).tolist(),
         "torque_total_variation_per_s": dtau.tolist(),
         "torque_hf_rms": torque_hf_rms(traj.t, traj.tau, (a, b)).tolist(),
         "peak_estimation_error_velocity_late": est_err,
@@ -219,8 +238,9 @@ def compute(traj: Trajectory, s: Scenario) -> dict:
         "saturated_fraction_per_joint": sat_any.mean(axis=0).tolist() if sat_any is not None else None,
         "last_saturation_time": (float(traj.t[np.flatnonzero(sat_any.any(axis=1))[-1]])
                                  if sat_any is not None and sat_any.any() else None),
-        "torque_limited_fraction": (float(np.any(np.abs(traj.tau) >= np.asarray(s.plant.torque_limit) * (1 - 1e-12),
-                                                 axis=1).mean()) if s.plant.torque_limit else 0.0),
+        "torque_limited_fraction": (float(_rows_any(lambda j: np.abs(traj.tau[:, j]) >= np.broadcast_to(
+            np.asarray(s.plant.torque_limit, float), (traj.n_joints,))[j] * (1 - 1e-12), traj.n_joints).mean())
+                                    if s.plant.torque_limit else 0.0),
         "reaching_time": reach,
         "reaching_time_estimate": (reaching_time(traj.t, traj.signals["sigma_hat"], s.sim.sigma_threshold)
                                    if "sigma_hat" in traj.signals else None),
