@@ -10,17 +10,18 @@ before validation, so a file and its overrides pass through one validator.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
-import math
 import tomllib
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from vsc_robot import typed_toml
 from vsc_robot.errors import ScenarioError
+# The generic typed-TOML rules, shared with the chapters' scenarios and the sweep (re-exported for their callers).
+from vsc_robot.typed_toml import MAX_DEPTH, Schema, check_field, parse_overrides, parse_value  # noqa: F401
+from vsc_robot.typed_toml import plain as _plain
+from vsc_robot.typed_toml import too_deep as _too_deep
 from vsc_robot.shipped import SCENARIO_DIR  # the checkout's scenarios/ or the installed package data
 
 Vec = tuple[float, ...]
@@ -165,7 +166,7 @@ class EstimatorSpec:
 
     The fields here are the ones every estimator shares (its kind, its initial estimate, the time scale
     ``eps`` the tuning rules read); a kind's own parameters are its ``[estimator.<kind>]`` table, typed by
-    its module's ``Config`` (see ``docs/extending.md`` and ``vsc-robot fields``). Parameters left at 0 or
+    its module's ``Config`` (see ``docs/extending.md`` and README's field table). Parameters left at 0 or
     empty there are set by the kind's stated rule (from the nominal model, the payload range, the path and
     the law; never from the judged conditions).
 
@@ -449,61 +450,6 @@ def _read_path_file(pa: PathSpec):
 # --------------------------------------------------------------------------- parsing
 
 
-def _plain(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {k: _plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    return obj
-
-
-def _type_name(tp: Any) -> str:
-    if typing.get_origin(tp) is tuple:  # what a TOML user writes: a list, of numbers for Vec
-        return "a list of numbers" if typing.get_args(tp)[0] is float else "a list"
-    return {float: "a number", str: "a string"}.get(tp) or getattr(tp, "__name__", str(tp)).replace("typing.", "")
-
-
-def _coerce(value: Any, tp: Any, where: str) -> Any:
-    """Check ``value`` against annotation ``tp``; returns the frozen form."""
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        errors = []
-        for alt in typing.get_args(tp):
-            try:
-                return _coerce(value, alt, where)
-            except ScenarioError as exc:
-                errors.append(str(exc))
-        raise ScenarioError(f"{where}: expected {' or '.join(_type_name(a) for a in typing.get_args(tp))}, "
-                            f"got {value!r}")
-    if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(value, (list, tuple)):
-            raise ScenarioError(f"{where}: expected a list, got {value!r}")
-        item_tp = args[0]
-        return tuple(_coerce(v, item_tp, f"{where}[{i}]") for i, v in enumerate(value))
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ScenarioError(f"{where}: expected a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ScenarioError(f"{where}: must be finite, got {value!r}")
-        return float(value)
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError(f"{where}: expected an integer, got {value!r}")
-        return value
-    if tp is str:
-        if not isinstance(value, str):
-            raise ScenarioError(f"{where}: expected a string, got {value!r}")
-        return value
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ScenarioError(f"{where}: expected true/false, got {value!r}")
-        return value
-    if dataclasses.is_dataclass(tp):
-        return build_dataclass(tp, value, where)
-    raise TypeError(f"unsupported annotation {tp!r} at {where}")  # programming error
-
-
 def plugin_module(family: str, kind: str):
     """The module of a registered ``kind`` that owns its configuration (``Config`` or ``Params``, and
     ``from_config``), else None.
@@ -532,54 +478,36 @@ def config_table(family: str, kind: str):
     return config_type(mod) if mod is not None else None
 
 
-#: The sections whose kinds own tables: spec class name -> scenario section.
-_KIND_SECTIONS = {"EstimatorSpec": "estimator", "ControllerSpec": "controller"}
+def _kind_table(cls: type, key: str):
+    """The type of ``[<section>.<key>]`` when ``cls`` is a section whose kinds own tables and ``key`` is such a kind."""
+    section = {EstimatorSpec: "estimator", ControllerSpec: "controller"}.get(cls)
+    return config_table(section, key) if section is not None else None
 
 
-def _plugin_tables(cls: type, raw: dict, where: str) -> tuple[dict, dict]:
-    """Splits the ``[<section>.<kind>]`` tables of kinds off ``raw``: (the rest, kind -> typed Config)."""
-    family = _KIND_SECTIONS.get(cls.__name__) if cls.__module__ == __name__ else None
-    if family is None:
-        return raw, {}
-    rest, config = {}, {}
-    for key, value in raw.items():
-        tp = config_table(family, key) if isinstance(value, dict) else None
-        if key == "config" or tp is None:
-            rest[key] = value if key != "config" else _refuse_config(where)
-        else:
-            config[key] = build_dataclass(tp, value, f"{where}.{key}")
-    return rest, config
-
-
-def _refuse_config(where: str):
-    raise ScenarioError(f"{where}.config: not a field of the file; give a kind's parameters as a "
-                        f"[{where}.<kind>] table")
+#: How arm scenario files are read by the generic typed-TOML rules (:mod:`vsc_robot.typed_toml`): the fields
+#: that moved (:data:`MOVED`) and the kinds' own tables.
+SCHEMA = Schema(moved=MOVED, moved_error=moved_error, kind_table=_kind_table)
 
 
 def build_dataclass(cls: type, raw: Any, where: str) -> Any:
-    if not isinstance(raw, dict):
-        raise ScenarioError(f"{where or 'scenario'}: expected a table, got {raw!r}")
-    raw, plugin_config = _plugin_tables(cls, raw, where)
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(raw) - names)
-    if unknown:
-        prefix = f"{where}." if where else ""
-        if cls.__module__ == __name__ and f"{prefix}{unknown[0]}" in MOVED:
-            raise moved_error(f"{prefix}{unknown[0]}")
-        raise ScenarioError(f"{prefix}{unknown[0]}: unknown key (allowed: {', '.join(sorted(names))})")
-    kwargs = {}
-    for name, value in raw.items():
-        kwargs[name] = _coerce(value, hints[name], f"{where}.{name}" if where else name)
-    if plugin_config:
-        kwargs["config"] = tuple(sorted(plugin_config.items()))
-    return cls(**kwargs)
+    """:func:`vsc_robot.typed_toml.build_dataclass` with the arm scenarios' :data:`SCHEMA`."""
+    return typed_toml.build_dataclass(cls, raw, where, SCHEMA if _is_arm_spec(cls) else typed_toml.PLAIN)
 
 
-def check_field(cond: bool, where: str, allowed: str, value: Any) -> None:
-    """Raises ScenarioError ``"<where>: must be <allowed> (got <value>)"`` unless ``cond``."""
-    if not cond:
-        raise ScenarioError(f"{where}: must be {allowed} (got {value!r})")
+def apply_overrides(raw: dict[str, Any], overrides: dict[str, Any], root: type | None = None) -> dict[str, Any]:
+    """Returns a copy of ``raw`` with dotted-name overrides applied (unknown names are errors).
+
+    Args:
+        raw: The scenario mapping.
+        overrides: Dotted field name -> value.
+        root: The scenario dataclass the names refer to (default :class:`Scenario`; the chapters pass theirs).
+    """
+    root = root or Scenario
+    return typed_toml.apply_overrides(raw, overrides, root, SCHEMA if root is Scenario else typed_toml.PLAIN)
+
+
+def _is_arm_spec(cls: type) -> bool:
+    return getattr(cls, "__module__", None) == __name__
 
 
 def validate(s: Scenario) -> Scenario:
@@ -772,68 +700,6 @@ def validate_dims(s: Scenario, n_joints: int) -> None:
                list(s.initial.e_hat0))
 
 
-def parse_value(text: str) -> Any:
-    """Parses an override value as TOML (numbers, lists, booleans); bare words stay strings."""
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-    except RecursionError:
-        raise ScenarioError(f"--set value {text[:40]!r}...: nested too deeply (at most {MAX_DEPTH} levels)") from None
-
-
-def apply_overrides(raw: dict[str, Any], overrides: dict[str, Any], root: type | None = None) -> dict[str, Any]:
-    """Returns a copy of ``raw`` with dotted-name overrides applied (unknown names are errors).
-
-    Args:
-        raw: The scenario mapping.
-        overrides: Dotted field name -> value.
-        root: The scenario dataclass the names refer to (default :class:`Scenario`).
-    """
-    out = copy.deepcopy(raw)
-    for dotted, value in overrides.items():
-        parts = dotted.split(".")
-        cls: Any = root or Scenario
-        node = out
-        for k, part in enumerate(parts):
-            section = _KIND_SECTIONS.get(cls.__name__) if cls in (EstimatorSpec, ControllerSpec) else None
-            if section and k < len(parts) - 1 and config_table(section, part) is not None:
-                cls = config_table(section, part)  # --set estimator.<kind>.<field>: the kind's Config
-                node = node.setdefault(part, {})
-                if not isinstance(node, dict):
-                    raise ScenarioError(f"{'.'.join(parts[:k + 1])}: expected a table, got {node!r}")
-                continue
-            names = {f.name: f for f in dataclasses.fields(cls)}
-            if part not in names and (root or Scenario) is Scenario and dotted in MOVED:
-                raise moved_error(dotted)
-            if part not in names:
-                raise ScenarioError(f"{dotted}: unknown field '{part}' (allowed: {', '.join(sorted(names))})")
-            tp = typing.get_type_hints(cls)[part]
-            if k == len(parts) - 1:
-                if dataclasses.is_dataclass(tp):
-                    raise ScenarioError(f"{dotted}: is a section; set one of its fields")
-                node[part] = value
-            else:
-                if not dataclasses.is_dataclass(tp):
-                    raise ScenarioError(f"{dotted}: '{part}' is not a section")
-                node = node.setdefault(part, {})
-                if not isinstance(node, dict):  # e.g. ``plant = 5`` in the file, then --set plant.payload=1
-                    raise ScenarioError(f"{'.'.join(parts[:k + 1])}: expected a table (a [section]), got {node!r}")
-                cls = tp
-    return out
-
-
-def parse_overrides(items: list[str]) -> dict[str, Any]:
-    """Parses ``FIELD=VALUE`` strings."""
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise ScenarioError(f"--set {item}: expected FIELD=VALUE, e.g. estimator.eps=0.0025")
-        key, value = item.split("=", 1)
-        out[key.strip()] = parse_value(value.strip())
-    return out
-
-
 #: ``kind`` of the thesis' other chapters' scenario files -> the command that reads them.
 CHAPTER_KINDS = {"ch2_peaking": ("Chapter 2", "ch2"), "ch3_tracking": ("Chapter 3", "ch3")}
 
@@ -930,25 +796,6 @@ def load_raw(path: str | Path) -> dict[str, Any]:
         raise ScenarioError(f"scenario: {p} is empty (no settings); give at least name = \"...\" (every other "
                             "field has a default)")
     return raw
-
-
-#: Deepest nesting of tables and lists a scenario may have (its own is 3: [path] waypoints_deg = [[...]]).
-MAX_DEPTH = 16
-
-
-def _too_deep(tree: Any) -> str:
-    """The dotted key of the first value nested deeper than :data:`MAX_DEPTH`, else "" (iterative: a 3000-level
-    file is no RecursionError)."""
-    stack = [(tree, "", 0)]
-    while stack:
-        node, where, depth = stack.pop()
-        if depth > MAX_DEPTH:
-            return (where or "scenario")[:120]
-        if isinstance(node, dict):
-            stack += [(v, f"{where}.{k}" if where else str(k), depth + 1) for k, v in node.items()]
-        elif isinstance(node, list):
-            stack += [(v, f"{where}[{i}]", depth + 1) for i, v in enumerate(node)]
-    return ""
 
 
 def load(path: str | Path = DEFAULT_SCENARIO, overrides: dict[str, Any] | None = None) -> Scenario:

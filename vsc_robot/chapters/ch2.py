@@ -39,7 +39,8 @@ from vsc_robot.chapters.normal_form import SIGNAL_INFO, SIGNAL_NAMES
 from vsc_robot.errors import ScenarioError
 from vsc_robot.chapters.normal_form import ChainObserver, NormalFormController
 from vsc_robot.plant import Plant
-from vsc_robot.scenario import SCENARIO_DIR, apply_overrides, build_dataclass, check_field, parse_value
+from vsc_robot.scenario import SCENARIO_DIR
+from vsc_robot.typed_toml import apply_overrides, build_dataclass, check_field, parse_value
 from vsc_robot.simulate import simulate
 from vsc_robot.trajectory import Trajectory
 

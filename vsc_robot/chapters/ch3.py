@@ -47,7 +47,8 @@ import numpy as np
 
 from vsc_robot.errors import DesignError, SimulationDiverged
 from vsc_robot.observer import discretize
-from vsc_robot.scenario import SCENARIO_DIR, apply_overrides, build_dataclass, check_field, load_raw, parse_value
+from vsc_robot.scenario import SCENARIO_DIR, load_raw
+from vsc_robot.typed_toml import apply_overrides, build_dataclass, check_field, parse_value
 
 DEFAULT_CH3_SCENARIO = SCENARIO_DIR / "ch3_sea_tracking.toml"
 #: Units of :func:`ch3_metrics`' per-eps keys (u is the actuator angle, v = u' its rate).

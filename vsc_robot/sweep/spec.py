@@ -10,7 +10,8 @@ from typing import Any
 
 from vsc_robot import outputs
 from vsc_robot.errors import ScenarioError
-from vsc_robot.scenario import Scenario, apply_overrides, from_dict, parse_value
+from vsc_robot.scenario import Scenario, apply_overrides, from_dict
+from vsc_robot.typed_toml import parse_value
 
 
 SWEEP_KEYS = ("grid", "parallel", "name", "keep", "batch")
