@@ -310,3 +310,22 @@ def test_a_law_that_does_not_state_a_property_is_named_at_registration():
     del fake.SLIDING
     with pytest.raises(parts.PartContractError, match=r"law 'fake' \(fake_law\): no SLIDING \(the part must state"):
         parts.check_registry("law", {"fake": fake})
+
+
+def _command_without_model_input(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau,
+                                 d_model):
+    for i in range(tau.shape[0]):
+        tau[i] = g0[i]
+
+
+def test_a_law_whose_command_never_writes_the_model_input_is_named_at_registration():
+    import types
+
+    from vsc_robot import laws, parts
+
+    real = laws.MODULES["pd_gravity"]
+    fake = types.SimpleNamespace(**{k: getattr(real, k) for k in dir(real) if not k.startswith("__")})
+    fake.__name__ = "fake_law"
+    fake.command = _command_without_model_input
+    with pytest.raises(parts.PartContractError, match=r"law 'fake' \(fake_law\): command never writes d_model"):
+        parts.check_registry("law", {"fake": fake})

@@ -56,6 +56,9 @@ KERNELS = {
 #: ``READS_TRUE_STATE``); only an estimator that says so may read it (checked on its kernel's source), and every
 #: output of a run with one says so. One signature for every kind, no exception.
 TRUE_STATE_INPUT = "qd_true"
+#: Every law's ``command`` writes the estimators' model input into this output (checked on its source: the
+#: kernel must use it, by writing its elements or handing it to a helper such as ``laws.common.model_input``).
+MODEL_INPUT_OUTPUT = "d_model"
 
 
 #: The properties each part family's modules must state (what the other modules ask of a kind; see
@@ -70,8 +73,9 @@ PROPERTIES = {
 }
 
 
-def _reads_name(fn, name: str) -> bool:
-    """The function's source loads the variable ``name`` (False when the source cannot be read)."""
+def _reads_name(fn, name: str, body_only: bool = False) -> bool:
+    """The function's source loads the variable ``name`` (its body's statements only with ``body_only``: a
+    parameter alone does not count either way). False when the source cannot be read."""
     import ast
     import inspect
     import textwrap
@@ -80,7 +84,10 @@ def _reads_name(fn, name: str) -> bool:
         tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))
     except (OSError, TypeError, SyntaxError):
         return False
-    return any(isinstance(n, ast.Name) and n.id == name and isinstance(n.ctx, ast.Load) for n in ast.walk(tree))
+    fdef = next((n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.Lambda))), None)
+    body = fdef.body if isinstance(fdef, ast.FunctionDef) and body_only else [tree]
+    return any(isinstance(n, ast.Name) and n.id == name and isinstance(n.ctx, ast.Load)
+               for stmt in body for n in ast.walk(stmt))
 
 
 class PartContractError(TypeError):
@@ -92,9 +99,10 @@ def check_registry(family: str, modules: dict) -> None:
 
     Per module: a row declaration ``ROWS`` (:func:`vsc_robot.layout.rows`), logged ``SIGNALS`` that are
     consecutive rows of it in that order (the loop copies them as one block), ``prepare`` and ``reset``, the
-    properties of :data:`PROPERTIES` (what other modules ask of the kind), and the family's kernels with the
+    properties of :data:`PROPERTIES` (what other modules ask of the kind), the family's kernels with the
     parameters of :data:`KERNELS` (one signature for every kind, so the dispatch cannot pass an argument to
-    the wrong parameter).
+    the wrong parameter), a law's ``command`` that writes the model input :data:`MODEL_INPUT_OUTPUT`, and an
+    estimator that reads :data:`TRUE_STATE_INPUT` only if it says ``READS_TRUE_STATE`` (both on the source).
 
     Args:
         family: ``"estimator"`` or ``"law"``.
@@ -136,6 +144,9 @@ def check_registry(family: str, modules: dict) -> None:
             got = tuple(inspect.signature(py).parameters)
             if got != params:
                 raise PartContractError(f"{where}: {name}{got} must take {params}")
+            if family == "law" and name == "command" and not _reads_name(py, MODEL_INPUT_OUTPUT, body_only=True):
+                raise PartContractError(f"{where}: command never writes {MODEL_INPUT_OUTPUT} (every law computes the "
+                                        "estimators' model input -theta_d'' + H0^-1 (tau - nle), or 0 without one)")
             if (family == "estimator" and not getattr(mod, "READS_TRUE_STATE", False)
                     and _reads_name(py, TRUE_STATE_INPUT)):
                 raise PartContractError(f"{where}: {name} reads {TRUE_STATE_INPUT} (the plant's true velocity) but the "
