@@ -117,3 +117,33 @@ def test_the_printed_tables_read_a_table_fields_unit_from_its_part():
     assert units["estimator.levant.L"] == "rad/s^2" and units["controller.robust_torque.gain"] == "N m"
     assert unit_of("estimator.finite_difference.cutoff_hz") == "Hz"
     assert unit_of("controller.super_twisting.reaching_time") == "s"
+
+
+def test_the_rename_script_turns_an_old_file_into_the_same_scenario_in_the_new_names(tmp_path):
+    # scripts/rename_moved_fields.py rewrites files written against the old flat names by the one table MOVED.
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "rename_moved_fields", Path(__file__).resolve().parents[1] / "scripts" / "rename_moved_fields.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    old = tmp_path / "old.toml"
+    old.write_text('[estimator]\nkind = "levant"\nlevant_L = [50.0,\n            60.0]   # rad/s^2\nlevant_margin = 0.3\n'
+                   '\n[controller]\nlaw = "robust_torque"\nrt_margin = 0.2\nrt_cz = [0.1, 0.1]\nmu = 0.05\n')
+    with pytest.raises(ScenarioError, match="moved to"):
+        scenario.load(old)
+    note = tmp_path / "note.md"
+    note.write_text("--grid estimator.levant_L=[1,1] --set controller.st_k1=[2,2] estimator.levant_Lx\n")
+    assert tool.main([str(old), str(note), "--check"]) == 1 and "levant_L" in old.read_text()  # --check writes nothing
+    assert tool.main([str(old), str(note)]) == 0
+    new = scenario.load(old)
+    want = scenario.load("oh1994_two_link", {"estimator.kind": "levant", "estimator.levant.L": [50.0, 60.0],
+                                             "estimator.levant.margin": 0.3, "controller.law": "robust_torque",
+                                             "controller.robust_torque.margin": 0.2,
+                                             "controller.robust_torque.cz": [0.1, 0.1], "controller.mu": 0.05})
+    assert new.estimator.kind == "levant" and new.estimator.config == want.estimator.config
+    assert new.controller.config == want.controller.config and new.controller.mu == 0.05
+    assert note.read_text() == ("--grid estimator.levant.L=[1,1] --set controller.super_twisting.k1=[2,2] "
+                                "estimator.levant_Lx\n")
+    assert tool.main([str(old)]) == 0  # a rewritten file stays as it is
