@@ -31,8 +31,11 @@ observer without its model input d). ``laws`` are law labels: a ``controller.law
   re-chosen for a judged condition; only the discretization follows the judged control period.
 - ``tuned`` -- "each method at its best": each estimator family's principal parameter is searched per
   judged condition over the same budget of candidates for every family, on one common bandwidth grid
-  w (``budget`` points, geometric over ``tuned_bandwidth``), selected by the mean steady-state error
-  on the tuning seeds, and reported on the held-out seeds (the frozen protocol's). The families'
+  w (``budget`` points, geometric over ``tuned_bandwidth``), selected by successive halving on the
+  tuning seeds -- every candidate on the first (``TUNING_SEED0``), the best half (:func:`survivors`)
+  also on the others, the smallest mean steady-state error over all of them chosen (:func:`select`)
+  -- and reported on the held-out seeds (the frozen protocol's; a held-out run whose scenario is the
+  frozen protocol's run, when w gives the rule's own parameter, is that run, run once). The families'
   parameter at bandwidth w (:func:`family_overrides`): high-gain observers eps = sqrt(alpha2) / w
   (with and without d), the extended high-gain observer eps = 1 / w (all poles at -1/eps), the ESO
   w0 = w, the finite difference f_c = w / (2 pi), Levant's L = L_rule (w / w_rule)^2 (the
