@@ -305,7 +305,7 @@ def test_the_quick_form_keeps_the_protocols_on_fewer_conditions_seeds_and_candid
     # A shorter steady window, its start still the rule's (3 s = 6 error time constants of the sliding laws).
     raw, _ = _shipped()
     s = scenario.from_dict(benchmark.quick_raw(raw))
-    assert s.window == (3.0, 4.0) and s.sim.duration == 4.0
+    assert s.window == (3.0, 3.5) and s.sim.duration == 3.5
     benchmark.check_steady_window(benchmark.quick_raw(raw), q)
 
 
@@ -337,7 +337,7 @@ def test_a_held_out_run_with_the_frozen_rules_parameters_is_the_frozen_run_run_o
     # The ESO's rule is w0 = 1/eps = 200 rad/s, a grid point: its tuned runs at 200 are the frozen runs.
     chosen = {("eso", "oh1994", "clean"): 200.0, ("kalman", "oh1994", "clean"): 200.0}
     tuned, aliases = benchmark.plan_tuned(raw, small, frozen, chosen, runs)
-    assert {p["estimator"] for p, _ in aliases} == {"eso"} and len(aliases) == 2 * (1 + 2)  # steady + 2 transients
+    assert {p["estimator"] for p, _ in aliases} == {"eso"} and len(aliases) == 2 * (1 + len(benchmark.TRANSIENT_KINDS))
     by_name = {r.name: r for r in runs}
     for point, src in aliases:
         assert by_name[src].point["protocol"] == "frozen" and by_name[src].point["seed"] == point["seed"]

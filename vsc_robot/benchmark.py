@@ -177,7 +177,7 @@ class BenchmarkSpec:
     transient_duration: float = 2.0
     transient_velocity: float = 1.0
     transient_offset: float = 0.2
-    transient_pulse: float = 20.0
+    transient_pulse: float = 50.0
     transient_pulse_duration: float = 0.02
 
     def pairs(self) -> list[tuple[str, str]]:
@@ -277,14 +277,14 @@ def parse_spec(table: Any) -> BenchmarkSpec:
                          transient_duration=_float(table, "transient_duration", 2.0, 0.0, strict=True),
                          transient_velocity=_float(table, "transient_velocity", 1.0, 0.0),
                          transient_offset=_float(table, "transient_offset", 0.2, 0.0),
-                         transient_pulse=_float(table, "transient_pulse", 20.0, 0.0),
+                         transient_pulse=_float(table, "transient_pulse", 50.0, 0.0),
                          transient_pulse_duration=_float(table, "transient_pulse_duration", 0.02, 0.0))
 
 
 #: What ``--quick`` changes: a first look in under a minute on 2 cores -- the first two conditions, 2 seeds (the
-#: fewest an interval needs), one tuning seed and a 3-point search, a 1 s steady window (its start still by the
-#: rule) and 1 s transient runs.
-QUICK = {"seeds": 2, "tuning_seeds": 1, "budget": 3, "conditions": 2, "window_s": 1.0, "transient_duration": 1.0}
+#: fewest an interval needs), one tuning seed and a 3-point search, a 0.5 s steady window (its start still by the
+#: rule), 1 s transient runs and no recording.
+QUICK = {"seeds": 2, "tuning_seeds": 1, "budget": 3, "conditions": 2, "window_s": 0.5, "transient_duration": 1.0}
 
 
 def quick(spec: BenchmarkSpec) -> BenchmarkSpec:
@@ -309,8 +309,8 @@ def quick_raw(raw: dict) -> dict:
 def quick_text() -> str:
     """What ``--quick`` changes, for the help and the output."""
     return (f"the first {QUICK['conditions']} conditions, {QUICK['seeds']} seeds, {QUICK['tuning_seeds']} tuning seed, "
-            f"a {QUICK['budget']}-point search, a {QUICK['window_s']:g} s steady window and "
-            f"{QUICK['transient_duration']:g} s transient runs")
+            f"a {QUICK['budget']}-point search, a {QUICK['window_s']:g} s steady window, "
+            f"{QUICK['transient_duration']:g} s transient runs and no recording")
 
 
 def _flatten(table: dict, prefix: str = "") -> dict:
@@ -802,6 +802,7 @@ def benchmark(path: str | Path, *, out_root: str | Path = "runs", overrides: dic
     spec = parse_spec(raw.pop("benchmark", None))
     if quick_form:
         spec = quick(spec)
+        record = False  # re-simulating the best runs would be a sixth of a first look's time
     raw.pop("sweep", None)
     raw = apply_overrides(raw, overrides or {})
     if quick_form:
@@ -869,9 +870,10 @@ def benchmark(path: str | Path, *, out_root: str | Path = "runs", overrides: dic
             os.remove(rrd)
         except OSError as exc:
             raise outputs.OutputError(f"{rrd}: cannot remove the earlier recording ({exc.strerror})") from None
-        recording = "removed the earlier benchmark.rrd (--no-recording: it showed an earlier run's best runs)"
+        recording = ("removed the earlier benchmark.rrd (" + ("--quick" if quick_form else "--no-recording") + ": it "
+                     "showed an earlier run's best runs)")
     else:
-        recording = "no recording (--no-recording)"
+        recording = "no recording (--quick)" if quick_form else "no recording (--no-recording)"
     wall = time.perf_counter() - t0
     t = time.perf_counter()
     bare = bare_step_cost_us(plant_xml(base), n_steps=20000)
