@@ -1247,7 +1247,7 @@ def cmd_benchmark(args) -> int:
              f"{res['us_per_physics_step']:.2f} us "
              f"wall per physics step = {res['us_per_physics_step'] / res['bare_mj_step_us']:.2f} x a bare mj_step"
              if res.get("us_per_physics_step") else ""))
-    if res["quick"]:
+    if res.get("quick"):
         print(f"--quick (a first look, not the benchmark): {quick_text()}")
     print(f"recording: {res['recording']}")
     print(f"wrote {d}/benchmark.csv, benchmark.md, benchmark_heatmap.png, benchmark_pareto.png" +
