@@ -31,8 +31,11 @@ observer without its model input d). ``laws`` are law labels: a ``controller.law
   re-chosen for a judged condition; only the discretization follows the judged control period.
 - ``tuned`` -- "each method at its best": each estimator family's principal parameter is searched per
   judged condition over the same budget of candidates for every family, on one common bandwidth grid
-  w (``budget`` points, geometric over ``tuned_bandwidth``), selected by the mean steady-state error
-  on the tuning seeds, and reported on the held-out seeds (the frozen protocol's). The families'
+  w (``budget`` points, geometric over ``tuned_bandwidth``), selected by successive halving on the
+  tuning seeds -- every candidate on the first (``TUNING_SEED0``), the best half (:func:`survivors`)
+  also on the others, the smallest mean steady-state error over all of them chosen (:func:`select`)
+  -- and reported on the held-out seeds (the frozen protocol's; a held-out run whose scenario is the
+  frozen protocol's run, when w gives the rule's own parameter, is that run, run once). The families'
   parameter at bandwidth w (:func:`family_overrides`): high-gain observers eps = sqrt(alpha2) / w
   (with and without d), the extended high-gain observer eps = 1 / w (all poles at -1/eps), the ESO
   w0 = w, the finite difference f_c = w / (2 pi), Levant's L = L_rule (w / w_rule)^2 (the
@@ -177,7 +180,7 @@ class BenchmarkSpec:
     transient_duration: float = 2.0
     transient_velocity: float = 1.0
     transient_offset: float = 0.2
-    transient_pulse: float = 20.0
+    transient_pulse: float = 50.0
     transient_pulse_duration: float = 0.02
 
     def pairs(self) -> list[tuple[str, str]]:
@@ -277,14 +280,14 @@ def parse_spec(table: Any) -> BenchmarkSpec:
                          transient_duration=_float(table, "transient_duration", 2.0, 0.0, strict=True),
                          transient_velocity=_float(table, "transient_velocity", 1.0, 0.0),
                          transient_offset=_float(table, "transient_offset", 0.2, 0.0),
-                         transient_pulse=_float(table, "transient_pulse", 20.0, 0.0),
+                         transient_pulse=_float(table, "transient_pulse", 50.0, 0.0),
                          transient_pulse_duration=_float(table, "transient_pulse_duration", 0.02, 0.0))
 
 
 #: What ``--quick`` changes: a first look in under a minute on 2 cores -- the first two conditions, 2 seeds (the
-#: fewest an interval needs), one tuning seed and a 3-point search, a 1 s steady window (its start still by the
-#: rule) and 1 s transient runs.
-QUICK = {"seeds": 2, "tuning_seeds": 1, "budget": 3, "conditions": 2, "window_s": 1.0, "transient_duration": 1.0}
+#: fewest an interval needs), one tuning seed and a 3-point search, a 0.5 s steady window (its start still by the
+#: rule), 1 s transient runs and no recording.
+QUICK = {"seeds": 2, "tuning_seeds": 1, "budget": 3, "conditions": 2, "window_s": 0.5, "transient_duration": 1.0}
 
 
 def quick(spec: BenchmarkSpec) -> BenchmarkSpec:
@@ -309,8 +312,8 @@ def quick_raw(raw: dict) -> dict:
 def quick_text() -> str:
     """What ``--quick`` changes, for the help and the output."""
     return (f"the first {QUICK['conditions']} conditions, {QUICK['seeds']} seeds, {QUICK['tuning_seeds']} tuning seed, "
-            f"a {QUICK['budget']}-point search, a {QUICK['window_s']:g} s steady window and "
-            f"{QUICK['transient_duration']:g} s transient runs")
+            f"a {QUICK['budget']}-point search, a {QUICK['window_s']:g} s steady window, "
+            f"{QUICK['transient_duration']:g} s transient runs and no recording")
 
 
 def _flatten(table: dict, prefix: str = "") -> dict:
@@ -773,6 +776,7 @@ def benchmark(path: str | Path, *, out_root: str | Path = "runs", overrides: dic
     spec = parse_spec(raw.pop("benchmark", None))
     if quick_form:
         spec = quick(spec)
+        record = False  # re-simulating the best runs would be a sixth of a first look's time
     raw.pop("sweep", None)
     raw = apply_overrides(raw, overrides or {})
     if quick_form:
@@ -840,9 +844,10 @@ def benchmark(path: str | Path, *, out_root: str | Path = "runs", overrides: dic
             os.remove(rrd)
         except OSError as exc:
             raise outputs.OutputError(f"{rrd}: cannot remove the earlier recording ({exc.strerror})") from None
-        recording = "removed the earlier benchmark.rrd (--no-recording: it showed an earlier run's best runs)"
+        recording = ("removed the earlier benchmark.rrd (" + ("--quick" if quick_form else "--no-recording") + ": it "
+                     "showed an earlier run's best runs)")
     else:
-        recording = "no recording (--no-recording)"
+        recording = "no recording (--quick)" if quick_form else "no recording (--no-recording)"
     wall = time.perf_counter() - t0
     t = time.perf_counter()
     bare = bare_step_cost_us(plant_xml(base), n_steps=20000)
@@ -1220,7 +1225,7 @@ def cmd_benchmark(args) -> int:
              f"{res['us_per_physics_step']:.2f} us "
              f"wall per physics step = {res['us_per_physics_step'] / res['bare_mj_step_us']:.2f} x a bare mj_step"
              if res.get("us_per_physics_step") else ""))
-    if res["quick"]:
+    if res.get("quick"):
         print(f"--quick (a first look, not the benchmark): {quick_text()}")
     print(f"recording: {res['recording']}")
     print(f"wrote {d}/benchmark.csv, benchmark.md, benchmark_heatmap.png, benchmark_pareto.png" +
