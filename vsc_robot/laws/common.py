@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numba
+import numpy as np
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -90,6 +91,31 @@ def error_time_constant_of(bandwidth: float, damping_ratio: float) -> float:
     zeta >= 1 (the repeated pole w at zeta = 1), 1 / (w zeta) below."""
     z, w = damping_ratio, bandwidth
     return 1.0 / (w * (z - math.sqrt(z * z - 1.0)) if z >= 1.0 else w * z)
+
+
+def linear_from_config(config, s, nominal, path, rules) -> SecondOrderGainRule:
+    """The linear laws' ``from_config``: the gain rule of ``[controller]``'s bandwidth and damping_ratio."""
+    c = s.controller
+    return SecondOrderGainRule(bandwidth=c.bandwidth, damping_ratio=c.damping_ratio)
+
+
+def linear_accel_authority(s, params: SecondOrderGainRule, rules) -> np.ndarray:
+    """The error acceleration a linear law can command in the region of interest, rad/s^2, shape (n,):
+    omega_n^2 c_z + 2 zeta omega_n (c_s + m c_z)."""
+    c = s.controller
+    m = np.asarray(c.surface_slope, float)
+    w, z = params.bandwidth, params.damping_ratio
+    return w * w * c.region_cz + 2.0 * z * w * (c.region_cs + m * c.region_cz)
+
+
+def linear_error_time_constant(s) -> float:
+    """e1'' + 2 zeta w e1' + w^2 e1 = 0: the slowest pole's time constant, s (:func:`error_time_constant_of`)."""
+    return error_time_constant_of(s.controller.bandwidth, s.controller.damping_ratio)
+
+
+def linear_repeated_pole(s) -> bool:
+    """The linear law's error dynamics have a repeated pole (zeta = 1)."""
+    return abs(s.controller.damping_ratio - 1.0) < 1e-12
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

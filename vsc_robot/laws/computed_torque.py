@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from vsc_robot.laws.common import (SecondOrderGainRule, cholesky_upper, error_time_constant_of, mass_times_plus,
-                                   model_input)
+from vsc_robot.laws.common import (SecondOrderGainRule, cholesky_upper, linear_accel_authority, linear_error_time_constant,
+                                   linear_from_config, linear_repeated_pole, mass_times_plus, model_input)
 from vsc_robot.layout import rows
 
 
@@ -78,35 +78,14 @@ def command(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, 
 
 @dataclass(frozen=True)
 class Config:
-    """The law's table: empty. Its gain rule's omega_n and zeta are ``[controller]``'s ``bandwidth`` and
-    ``damping_ratio`` (shared with the other linear law)."""
+    """Computed torque's table: empty (omega_n and zeta of its error dynamics are ``[controller]``'s
+    ``bandwidth`` and ``damping_ratio``, which pd_gravity shares)."""
 
 
 #: Not a sliding-mode law: no reaching phase.
 SLIDING = False
 
 
-def from_config(config: Config, s, nominal, path, rules) -> SecondOrderGainRule:
-    """The gain rule of ``[controller]``'s bandwidth and damping_ratio."""
-    c = s.controller
-    return SecondOrderGainRule(bandwidth=c.bandwidth, damping_ratio=c.damping_ratio)
-
-
-def accel_authority(s, params: SecondOrderGainRule, rules) -> np.ndarray:
-    """The error acceleration this law can command in the region of interest, rad/s^2, shape (n,):
-    omega_n^2 c_z + 2 zeta omega_n (c_s + m c_z)."""
-    c = s.controller
-    m = np.asarray(c.surface_slope, float)
-    w, z = params.bandwidth, params.damping_ratio
-    return w * w * c.region_cz + 2.0 * z * w * (c.region_cs + m * c.region_cz)
-
-
-def error_time_constant(s) -> float:
-    """e1'' + 2 zeta w e1' + w^2 e1 = 0: the slowest pole's time constant, s (w (zeta - sqrt(zeta^2 - 1)) for
-    zeta >= 1, w zeta below)."""
-    return error_time_constant_of(s.controller.bandwidth, s.controller.damping_ratio)
-
-
-def repeated_pole(s) -> bool:
-    """The error dynamics have a repeated pole (zeta = 1)."""
-    return abs(s.controller.damping_ratio - 1.0) < 1e-12
+# Its rule and properties are pd_gravity's (one code, vsc_robot.laws.common): the same error dynamics.
+from_config, accel_authority = linear_from_config, linear_accel_authority
+error_time_constant, repeated_pole = linear_error_time_constant, linear_repeated_pole
