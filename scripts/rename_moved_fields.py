@@ -84,6 +84,25 @@ def rewrite_toml(text: str) -> str:
     return "\n".join(out)
 
 
+def _replace_atomically(f: Path, text: str) -> None:
+    """Replaces ``f`` (a file the user named) by ``text`` atomically: the new text goes to a fresh file of a random
+    name beside it (``mkstemp``: created exclusively, so a planted link or file of that name is never written
+    through), which then replaces ``f``; on any failure that fresh file, ours alone, is removed and ``f`` is
+    untouched."""
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(dir=f.parent, prefix=f".{f.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as out:
+            out.write(text)
+        os.chmod(tmp, f.stat().st_mode & 0o7777)
+        os.replace(tmp, f)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
 def main(argv: list[str]) -> int:
     check = "--check" in argv
     files = [Path(a) for a in argv if a != "--check"]
@@ -100,9 +119,11 @@ def main(argv: list[str]) -> int:
         if new != text:
             changed.append(f)
             if not check:
-                tmp = f.with_name(f".{f.name}.tmp")
-                tmp.write_text(new)
-                tmp.replace(f)  # atomic: the file is either the old or the new one
+                try:
+                    _replace_atomically(f, new)
+                except OSError as exc:
+                    print(f"rename_moved_fields: error: {f}: {exc.strerror or type(exc).__name__}", file=sys.stderr)
+                    return 2
     for f in changed:
         print(f"{'would rewrite' if check else 'rewrote'} {f}")
     return 1 if (check and changed) else 0

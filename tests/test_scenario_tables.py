@@ -147,3 +147,24 @@ def test_the_rename_script_turns_an_old_file_into_the_same_scenario_in_the_new_n
     assert note.read_text() == ("--grid estimator.levant.L=[1,1] --set controller.super_twisting.k1=[2,2] "
                                 "estimator.levant_Lx\n")
     assert tool.main([str(old)]) == 0  # a rewritten file stays as it is
+
+
+def test_the_rename_script_never_writes_through_a_planted_link(tmp_path):
+    # The rewrite goes through a fresh, exclusively created file: a link planted at the old fixed temporary name
+    # (.<name>.tmp) pointing at someone else's file leaves that file untouched.
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "rename_moved_fields", Path(__file__).resolve().parents[1] / "scripts" / "rename_moved_fields.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious\n")
+    old = tmp_path / "old.md"
+    old.write_text("--set estimator.levant_L=[1,1]\n")
+    (tmp_path / ".old.md.tmp").symlink_to(victim)
+    assert tool.main([str(old)]) == 0
+    assert victim.read_text() == "precious\n"
+    assert old.read_text() == "--set estimator.levant.L=[1,1]\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".old.md.tmp", "old.md", "victim.txt"]
