@@ -81,11 +81,10 @@ def main() -> None:
     print(_line(f"{s.estimator.kind} + {s.controller.law}", loop, bare, 3.5))
     floor = roll + terms["floor"]
     print(f"single-run floor {floor:.2f} us/step = MuJoCo's C rollout of the run's steps {roll:.2f} + Pinocchio's "
-          f"nominal terms {terms['floor']:.2f} (crba + nle + gravity: per-arm calls {terms['per_arm_calls']:.2f}, "
-          f"over a model of 8 arms {terms['forest_8']:.2f} per arm)")
+          f"nominal terms {terms['floor']:.2f}, the cheapest of: {bench_floor.terms_breakdown(terms)}")
     print(f"single run / single-run floor = {loop / floor:.2f} x   (target <= 1.75: "
-          f"{'met' if loop / floor <= 1.75 else 'NOT met'}); the loop calls computeAllTerms once per step "
-          f"({terms['all_terms_call']:.2f} us: the same terms in one Python call instead of three)")
+          f"{'met' if loop / floor <= 1.75 else 'NOT met'}); the loop calls crba (world) + rnea per step "
+          f"({terms['two_per_arm']:.2f} us)")
     print(f"    the same ratio within each repetition: median {per_repeat[len(per_repeat) // 2]:.2f} x, "
           f"range {per_repeat[0]:.2f}-{per_repeat[-1]:.2f} x (load changes between repetitions move the best-of ratio)")
     worst = 0.0

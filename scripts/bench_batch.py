@@ -29,6 +29,7 @@ import numpy as np
 import bench_floor  # scripts/bench_floor.py (this script's folder is on sys.path)
 from vsc_robot import scenario
 from vsc_robot.build import build, build_batch
+from vsc_robot.controller import ARMS_PER_MODEL
 from vsc_robot.run import simulate_batch_setups
 from vsc_robot.simulate import LOG
 
@@ -75,9 +76,8 @@ def bench(name: str, sizes: list[int], duration: float, repeats: int) -> list[fl
               f"{per_repeat[len(per_repeat) // 2]:.2f} x); log {log_mb:.0f} MB")
         n_sub = round(one.scenario.control_dt / batch.plant.dt)
         rest = loop_us - min(own_terms) - n_sub * min(step)
-        group = max(len(q) for _, q, _ in batch.controller.nominal_terms.calls) // batch.plant.n_joints
-        print(f"{'':16s}        where it goes, us per run-step: the loop's Pinocchio calls (computeAllTerms per group "
-              f"of {group} arms) {min(own_terms):.2f}, {n_sub} bare mj_step {n_sub * min(step):.2f}, the rest (kernel: sensor, "
+        print(f"{'':16s}        where it goes, us per run-step: the loop's Pinocchio calls (crba + rnea per group "
+              f"of up to {ARMS_PER_MODEL} arms) {min(own_terms):.2f}, {n_sub} bare mj_step {n_sub * min(step):.2f}, the rest (kernel: sensor, "
               f"estimator, law, log, actuator; Python per step; trajectories) {rest:.2f}")
     return costs
 
@@ -87,8 +87,8 @@ def _own_terms_us(batch, n_steps: int) -> float:
     calls = batch.controller.nominal_terms.calls
     t0 = time.perf_counter()
     for _ in range(n_steps):
-        for update, q_stack, v_stack in calls:
-            update(q_stack, v_stack)
+        for call in calls:
+            call()
     return (time.perf_counter() - t0) / (len(batch.setups) * n_steps) * 1e6
 
 

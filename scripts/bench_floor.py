@@ -8,10 +8,10 @@ Imported by scripts/bench.py and scripts/bench_batch.py (run alone, it prints bo
   one arm per step.
 
 The nominal terms are the ones the laws need (H0, C0 v + g0, g0 at the evaluation point) by Pinocchio's
-cheapest algorithms for them: ``crba`` + ``nonLinearEffects`` + ``computeGeneralizedGravity``, timed
-"without a Python call per term" as the cheaper of (a) per-arm calls and (b) one call of each over a model
-of 8 copies of the arm (the binding's cost shared by 8 arms), per arm. The loop itself uses one
-``computeAllTerms`` per arm and step (the same terms in one Python call, see :func:`terms_us`).
+cheapest algorithms for them, timed "without a Python call per term": the cheapest of ``crba`` +
+``nonLinearEffects`` + ``computeGeneralizedGravity`` and of ``crba`` (world convention) + ``rnea`` (the
+loop's two calls), each by per-arm calls and by one call of each over a model of 8 copies of the arm (the
+binding's cost shared by 8 arms), per arm (see :func:`terms_timer`).
 
     python scripts/bench_floor.py [--scenario NAME] [--batch R]
 """
@@ -105,45 +105,70 @@ def terms_us(model: "pin.Model", n_calls: int = 5000, repeats: int = 5, seed: in
 
 
 def terms_timer(model: "pin.Model", n_calls: int = 5000, seed: int = 0):
-    """A callable timing once the figures of :func:`terms_us`."""
-    """Pinocchio's cost of one arm's nominal terms per step, us: ``once()`` returns
+    """A callable timing once Pinocchio's cost of one arm's nominal terms (H0, C0 v + g0, g0) per step, us.
+
+    Two ways to get the three terms, each timed with per-arm calls and with one call of each algorithm over a
+    model of 8 copies of the arm (per arm):
+
+    * ``three``: ``crba`` + ``nonLinearEffects`` + ``computeGeneralizedGravity``, one algorithm per term;
+    * ``two``: ``crba`` in the world convention + ``rnea`` with zero acceleration (what the loop calls; g0 is
+      then -A_lin^T g from crba's momentum matrix, a few multiplications in the loop's kernel, not counted here).
 
     Returns:
-        ``floor``: crba + nonLinearEffects + computeGeneralizedGravity per arm, the cheaper of per-arm calls
-        (``per_arm_calls``) and one call each over 8 copies of the arm (``forest_8``); ``all_terms_call``:
-        one ``computeAllTerms`` call per arm (what the loop does: one Python call instead of three).
+        A callable; each call returns ``floor`` (the cheapest of the four), ``three_per_arm``,
+        ``three_forest_8``, ``two_per_arm``, ``two_forest_8`` and ``all_terms_call`` (one ``computeAllTerms``
+        per arm: the same terms in one call, for comparison).
     """
     rng = np.random.default_rng(seed)
     q, v = rng.uniform(-1, 1, model.nq), rng.uniform(-1, 1, model.nv)
-    data = model.createData()
+    forest = _forest(model, FOREST_ARMS)
+    fq, fv = np.tile(q, FOREST_ARMS), np.tile(v, FOREST_ARMS)
+    n_f = max(1, n_calls // FOREST_ARMS)
 
-    def three():
-        for _ in range(n_calls):
-            pin.crba(model, data, q)
-            pin.nonLinearEffects(model, data, q, v)
-            pin.computeGeneralizedGravity(model, data, q)
+    def three_of(m, qq, vv, reps):
+        data = m.createData()
+
+        def run():
+            for _ in range(reps):
+                pin.crba(m, data, qq)
+                pin.nonLinearEffects(m, data, qq, vv)
+                pin.computeGeneralizedGravity(m, data, qq)
+        return run
+
+    def two_of(m, qq, vv, reps):
+        data, zero, world = m.createData(), np.zeros(m.nv), pin.Convention.WORLD
+
+        def run():
+            for _ in range(reps):
+                pin.crba(m, data, qq, world)
+                pin.rnea(m, data, qq, vv, zero)
+        return run
+
+    data = model.createData()
 
     def one():
         for _ in range(n_calls):
             pin.computeAllTerms(model, data, q, v)
-    forest = _forest(model, FOREST_ARMS)
-    fdata = forest.createData()
-    fq, fv = np.tile(q, FOREST_ARMS), np.tile(v, FOREST_ARMS)
-    n_f = max(1, n_calls // FOREST_ARMS)
-
-    def three_forest():
-        for _ in range(n_f):
-            pin.crba(forest, fdata, fq)
-            pin.nonLinearEffects(forest, fdata, fq, fv)
-            pin.computeGeneralizedGravity(forest, fdata, fq)
-    three(), one(), three_forest()
+    timed = {"three_per_arm": (three_of(model, q, v, n_calls), n_calls),
+             "three_forest_8": (three_of(forest, fq, fv, n_f), n_f * FOREST_ARMS),
+             "two_per_arm": (two_of(model, q, v, n_calls), n_calls),
+             "two_forest_8": (two_of(forest, fq, fv, n_f), n_f * FOREST_ARMS),
+             "all_terms_call": (one, n_calls)}
+    for fn, _ in timed.values():  # warm-up
+        fn()
 
     def once() -> dict[str, float]:
-        per_arm = _best(three, n_calls, 1)
-        forest_8 = _best(three_forest, n_f * FOREST_ARMS, 1)
-        return {"floor": min(per_arm, forest_8), "per_arm_calls": per_arm, "forest_8": forest_8,
-                "all_terms_call": _best(one, n_calls, 1)}
+        out = {key: _best(fn, units, 1) for key, (fn, units) in timed.items()}
+        out["floor"] = min(out[k] for k in ("three_per_arm", "three_forest_8", "two_per_arm", "two_forest_8"))
+        return out
     return once
+
+
+def terms_breakdown(t: dict[str, float]) -> str:
+    """The figures of :func:`terms_us` in words."""
+    return (f"crba + nle + gravity: per-arm calls {t['three_per_arm']:.2f}, over a model of 8 arms "
+            f"{t['three_forest_8']:.2f} per arm; crba (world) + rnea: per-arm {t['two_per_arm']:.2f}, over 8 arms "
+            f"{t['two_forest_8']:.2f}; one computeAllTerms per arm {t['all_terms_call']:.2f}")
 
 
 def main() -> None:
@@ -160,8 +185,7 @@ def main() -> None:
     ctrl = np.zeros((steps, n))
     t = terms_us(setup.controller.nominal.model)
     r = rollout_us(plant_xml(s), setup.q0, setup.qd0, ctrl)
-    print(f"{s.name}: C rollout {r:.2f} us/step; nominal terms {t['floor']:.2f} us/arm-step (per-arm calls "
-          f"{t['per_arm_calls']:.2f}, forest of 8 {t['forest_8']:.2f}; one computeAllTerms call {t['all_terms_call']:.2f}); "
+    print(f"{s.name}: C rollout {r:.2f} us/step; nominal terms {t['floor']:.2f} us/arm-step ({terms_breakdown(t)}); "
           f"single-run floor {r + t['floor']:.2f} us/step")
 
 

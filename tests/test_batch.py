@@ -11,14 +11,16 @@ import dataclasses
 import json
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from vsc_robot import models, scenario, sweep
 from vsc_robot.build import batch_key, build, build_batch
 from vsc_robot.errors import ScenarioError, SimulationDiverged
-from vsc_robot.nominal import NominalModel, forest_all_terms_views
+from vsc_robot.nominal import NominalModel, forest_term_views
 from vsc_robot.plant import BatchPlant, Plant
 from vsc_robot.run import run, run_batch, simulate_batch_setups, simulate_setup
+from vsc_robot.scenario_nominal import nominal_model
 from vsc_robot.trajectory import Trajectory
 
 TWO_LINK = scenario.SCENARIO_DIR / "oh1994_two_link.toml"
@@ -91,20 +93,47 @@ def test_batch_plant_steps_each_arm_like_its_own_model():
 def test_forest_terms_are_the_arms_terms_on_the_diagonal_blocks():
     payloads = [0.0, 0.6, 0.0, 1.2]
     noms = [NominalModel(models.compose("two_link", m)) for m in payloads]
-    update, h0, nle, g0 = forest_all_terms_views(noms)
+    forest = forest_term_views(noms)
     rng = np.random.default_rng(1)
     q, qd = rng.normal(size=8), rng.normal(size=8)
-    update(q, qd)
+    forest.update(q, qd)
     for r, nom in enumerate(noms):
         blk = slice(2 * r, 2 * r + 2)
-        u1, h1, n1, g1 = nom.all_terms_views()
-        u1(q[blk].copy(), qd[blk].copy())
-        np.testing.assert_array_equal(np.triu(h0[blk, blk]), np.triu(h1))
-        np.testing.assert_array_equal(nle[blk], n1)
-        np.testing.assert_array_equal(g0[blk], g1)
-    full = np.triu(h0) + np.triu(h0, 1).T
+        one = nom.term_views()
+        one.update(q[blk].copy(), qd[blk].copy())
+        assert np.triu(forest.h0[blk, blk]).tobytes() == np.triu(one.h0).tobytes()
+        assert forest.nle[blk].tobytes() == one.nle.tobytes()
+        assert forest.g0[blk].tobytes() == one.g0.tobytes()
+    full = np.triu(forest.h0) + np.triu(forest.h0, 1).T
     off = full - np.kron(np.eye(4), np.ones((2, 2))) * full
     assert np.all(off == 0.0)  # the trees do not couple
+
+
+@pytest.mark.parametrize("name", ["oh1994_two_link", "panda", "ur5_realistic"])
+def test_the_loops_nominal_terms_are_computeAllTerms_bit_for_bit(name):
+    """crba (world convention) + rnea + g0 from the momentum matrix: the stored results' computeAllTerms values,
+    sign of zero included, alone and in a forest of three arms; the default crba and computeGeneralizedGravity
+    are not (the comparison can tell)."""
+    nom = nominal_model(scenario.load(name))
+    model, data = nom.model, nom.model.createData()
+    one, forest = nom.term_views(), forest_term_views([nom] * 3)
+    n = nom.n_joints
+    rng = np.random.default_rng(3)
+    points = [np.zeros(n)] + [rng.uniform(-3, 3, n) for _ in range(40)] + \
+        [np.round(rng.uniform(-2, 2, n)) * np.pi / 2 for _ in range(10)]
+    differs = 0
+    for q in points:
+        v = rng.uniform(-3, 3, n)
+        pin.computeAllTerms(model, data, q, v)
+        want = (np.triu(data.M).tobytes(), data.nle.tobytes(), data.g.tobytes())
+        one.update(q, v)
+        assert (np.triu(one.h0).tobytes(), one.nle.tobytes(), one.g0.tobytes()) == want
+        forest.update(np.tile(q, 3), np.tile(v, 3))
+        for r in range(3):
+            b = slice(r * n, (r + 1) * n)
+            assert (np.triu(forest.h0[b, b]).tobytes(), forest.nle[b].tobytes(), forest.g0[b].tobytes()) == want
+        differs += pin.computeGeneralizedGravity(model, data, q).tobytes() != want[2]
+    assert differs > 0  # the other algorithms' last bits differ: a wrong formula would be noticed
 
 
 def test_diverging_run_fails_alone_with_the_reason_it_gets_alone():
@@ -234,7 +263,7 @@ def test_batch_larger_than_one_pinocchio_group_equals_single_runs():
     loads = [0.15 * i for i in range(ARMS_PER_MODEL + 1)]
     scenarios = [_load({"plant.payload": p, "sim.duration": 0.05, "sim.window": [0.0, 0.05]}) for p in loads]
     batch = build_batch([build(s) for s in scenarios])
-    assert [len(q) for _, q, _ in batch.controller.nominal_terms.calls] == [2 * ARMS_PER_MODEL, 2]
+    assert [len(views.q) for views in batch.controller.nominal_terms.groups] == [2 * ARMS_PER_MODEL, 2]
     for got, s in zip(simulate_batch_setups(batch), scenarios):
         _assert_same(got, simulate_setup(build(s)))
 

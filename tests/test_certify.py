@@ -22,7 +22,7 @@ from vsc_robot.certify import falsify, robust_certificate
 from vsc_robot.errors import ScenarioError
 from vsc_robot.laws import robust_torque
 from vsc_robot.metrics import compute
-from vsc_robot.nominal import NominalModel, forest_all_terms_views
+from vsc_robot.nominal import NominalModel, forest_term_views
 from vsc_robot.run import simulate_setup
 from vsc_robot.scenario import per_joint
 from vsc_robot.scenario_nominal import nominal_model
@@ -55,9 +55,9 @@ def test_the_nominal_rotor_inertia_adds_diag_a_to_h0_and_survives_the_batch_fore
         s.nominal, armature=0.0)))
     q = np.array([0.3, -1.2, 1.0, -0.5, 0.4, 0.2])
     np.testing.assert_allclose(with_a.mass_matrix(q) - without.mass_matrix(q), np.diag(a), atol=1e-12)
-    update, h0, _, _ = forest_all_terms_views([with_a, without])
-    update(np.concatenate([q, q]), np.zeros(12))
-    np.testing.assert_allclose(np.diag(h0)[:6] - np.diag(h0)[6:], a, atol=1e-12)
+    forest = forest_term_views([with_a, without])
+    forest.update(np.concatenate([q, q]), np.zeros(12))
+    np.testing.assert_allclose(np.diag(forest.h0)[:6] - np.diag(forest.h0)[6:], a, atol=1e-12)
 
 
 def test_the_designers_view_keeps_the_datasheet_and_hides_the_plant():

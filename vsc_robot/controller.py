@@ -17,7 +17,8 @@ Per control step k, in error coordinates e1 = q - theta_d, e2 = qdot - theta_d':
 
     estimator  (q_meas_k, theta_d_k, theta_d'_k, d_{k-1})    -> (e1_hat_k, e2_hat_k)
     law        (e1_hat_k, e2_hat_k)                         -> evaluation point p_k = (q_eval, v_eval)
-    nominal    H0(q_eval), C0(q_eval, v_eval) v_eval + g0, g0  (one Pinocchio ``computeAllTerms``)
+    nominal    H0(q_eval), C0(q_eval, v_eval) v_eval + g0, g0  (Pinocchio's crba and rnea, g0 from crba's
+               momentum matrix: :class:`vsc_robot.nominal.TermViews`)
     law        (theta_d''_k, e_hat_k, H0, C0 v + g0, g0)      -> tau_k (within the known limits), d_k
 
 where d_k = -theta_d''_k + H0^-1 (tau_k - C0 v - g0) is the model input a model-based estimator
@@ -39,7 +40,7 @@ from vsc_robot import estimators, jit, laws
 from vsc_robot.estimators import EstimatorPart
 from vsc_robot.laws import LawPart
 from vsc_robot.layout import rows
-from vsc_robot.nominal import NominalModel
+from vsc_robot.nominal import NominalModel, TermViews, forest_term_views, gravity_torque
 
 #: Rows every composition exchanges between its parts each step (its "bus"), shape (len(BUS), n).
 #: The first three are logged: the estimate and the commanded torque.
@@ -72,8 +73,10 @@ def step_pre(k, q_meas, qd_true, ref, bus, est_kind, est_st, est_mat, law_kind, 
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def step_post(k, ref, bus, law_kind, law_st, law_mat, h0, nle, g0):
-    """The law's torque (bus row tau) and model input (bus row d_model) from the nominal terms."""
+def step_post(k, ref, bus, law_kind, law_st, law_mat, h0, nle, ag_t, gravity, g0):
+    """g0 from the momentum matrix (:func:`vsc_robot.nominal.gravity_torque`), then the law's torque (bus row
+    tau) and model input (bus row d_model) from the nominal terms."""
+    gravity_torque(ag_t, gravity, g0)
     laws.command(law_kind, k, law_st, law_mat, ref[k, 0], ref[k, 1], ref[k, 2], bus[BUS.e1_hat], bus[BUS.e2_hat],
                  h0, nle, g0, bus[BUS.tau], bus[BUS.d_model])
 
@@ -105,7 +108,7 @@ class Composition:
         self.n_joints = n
         self.e_hat0 = np.asarray(e_hat0, float).reshape(n, 2)
         self.bus = np.zeros((len(BUS), n))
-        self.all_terms, self.h0, self.nle, self.g0 = nominal.all_terms_views()
+        self.terms: TermViews = nominal.term_views()  # this run's own Pinocchio Data, refreshed per step
         self._zeros = np.zeros(n)
         self._entries = None  # step()'s compiled kernels, made on its first call
         self.reset()
@@ -160,7 +163,7 @@ class Composition:
             q_meas: Measured positions, shape (n,), rad.
             qd_true: The plant's velocity, shape (n,), rad/s: read by ``true_velocity`` only.
         """
-        est, law, bus = self.estimator, self.law, self.bus
+        est, law, bus, terms = self.estimator, self.law, self.bus, self.terms
         if qd_true is None:
             if est.reads_true_state:
                 raise ValueError("Composition.step: the true_velocity estimator needs the plant's velocity")
@@ -172,12 +175,15 @@ class Composition:
         if self._entries is None:  # compiled once, the kinds as literals (only this composition's parts)
             self._entries = (jit.compile_for(step_pre, k, q_meas, qd_true, self.ref, bus, est.code, est.st, est.mat,
                                              law.code, law.st, law.mat),
-                             jit.compile_for(step_post, k, self.ref, bus, law.code, law.st, law.mat, self.h0,
-                                             self.nle, self.g0))
+                             jit.compile_for(step_post, k, self.ref, bus, law.code, law.st, law.mat, terms.h0,
+                                             terms.nle, terms.ag_t, terms.gravity, terms.g0))
         pre, post = self._entries
         pre(k, q_meas, qd_true, self.ref, bus, est.code, est.st, est.mat, law.code, law.st, law.mat)
-        self.all_terms(bus[BUS.q_eval], bus[BUS.v_eval])
-        post(k, self.ref, bus, law.code, law.st, law.mat, self.h0, self.nle, self.g0)
+        terms.q[:] = bus[BUS.q_eval]
+        terms.v[:] = bus[BUS.v_eval]
+        for call in terms.calls:
+            call()
+        post(k, self.ref, bus, law.code, law.st, law.mat, terms.h0, terms.nle, terms.ag_t, terms.gravity, terms.g0)
         return bus[BUS.tau]
 
     def __call__(self, t: float, q_meas: np.ndarray) -> np.ndarray:
@@ -237,10 +243,10 @@ class CompositionBatch:
 
 
 
-#: Arms per Pinocchio model in a batch: one ``computeAllTerms`` call serves a group of this many arms (the
-#: binding's ~0.3 us per call shared), and the groups keep the cost linear in the batch size (one model of all
-#: R arms grows superlinearly: its dense (R n)^2 matrices; Panda, us per arm-step, one call per step, measured
-#: on 2 cores: 3.2 at 8 arms, 3.4 at 32, 7.2 at 64; per arm 3.2; 2-link: 0.88 at 8 arms, 1.16 per arm).
+#: Arms per Pinocchio model in a batch: one call of each of Pinocchio's algorithms serves a group of this many
+#: arms (the binding's ~0.3 us per call shared), and the groups keep the cost linear in the batch size (one model
+#: of all R arms grows superlinearly: its dense (R n)^2 matrices; Panda, computeAllTerms, us per arm-step, one
+#: call per step, measured on 2 cores: 3.2 at 8 arms, 3.4 at 32, 7.2 at 64; 2-link: 0.88 at 8 arms).
 ARMS_PER_MODEL = 8
 
 
@@ -248,34 +254,32 @@ class NominalTerms:
     """The nominal terms of a batch's runs: H0, C0 v + g0 and g0 at each run's evaluation point.
 
     Runs are taken in groups of at most :data:`ARMS_PER_MODEL`; a group of several shares one Pinocchio model
-    of its arms side by side (:func:`vsc_robot.nominal.forest_all_terms_views`: block r of its joint-space
-    terms is arm r's, bit for bit), a group of one uses its composition's own views. Per step the loop
-    writes each run's evaluation point into ``q_eval[r]``, ``v_eval[r]``, then calls every ``update(q, v)``
-    of :attr:`calls`, which refreshes ``h0[r]`` (a column-major block, upper triangle valid), ``nle[r]``
-    and ``g0[r]``; nothing is allocated per step.
+    of its arms side by side (:func:`vsc_robot.nominal.forest_term_views`: block r of its joint-space terms
+    is arm r's, bit for bit), a group of one uses its composition's own views. Per step the loop writes
+    each run's evaluation point into ``q_eval[r]``, ``v_eval[r]``, calls every one of :attr:`calls`, which
+    refreshes ``h0[r]`` (a column-major block, upper triangle valid), ``nle[r]`` and ``ag_t[r]``, and its
+    kernel then writes ``g0[r]`` from ``ag_t[r]`` and ``gravity[r]``; nothing is allocated per step.
 
     Args:
         compositions: The batch's runs (same joint count and gravity).
     """
 
     def __init__(self, compositions: list[Composition]):
-        from vsc_robot.nominal import forest_all_terms_views
-
         n = compositions[0].n_joints
-        self.h0, self.nle, self.g0, self.q_eval, self.v_eval, self.calls = [], [], [], [], [], []
+        self.h0, self.nle, self.g0, self.ag_t, self.gravity, self.q_eval, self.v_eval = [], [], [], [], [], [], []
+        self.groups: list[TermViews] = []  # one per group of arms, in run order
+        self.calls = []
         for lo in range(0, len(compositions), ARMS_PER_MODEL):
             group = compositions[lo:lo + ARMS_PER_MODEL]
-            if len(group) == 1:
-                c = group[0]
-                update, h0, nle, g0 = c.all_terms, c.h0, c.nle, c.g0
-            else:
-                update, h0, nle, g0 = forest_all_terms_views([c.nominal for c in group])
-            q_stack, v_stack = np.zeros(n * len(group)), np.zeros(n * len(group))
-            self.calls.append((update, q_stack, v_stack))
+            views = group[0].terms if len(group) == 1 else forest_term_views([c.nominal for c in group])
+            self.groups.append(views)
+            self.calls.extend(views.calls)
             for j in range(len(group)):
                 a, b = j * n, (j + 1) * n
-                self.h0.append(h0[a:b, a:b])
-                self.nle.append(nle[a:b])
-                self.g0.append(g0[a:b])
-                self.q_eval.append(q_stack[a:b])
-                self.v_eval.append(v_stack[a:b])
+                self.h0.append(views.h0[a:b, a:b])
+                self.nle.append(views.nle[a:b])
+                self.g0.append(views.g0[a:b])
+                self.ag_t.append(views.ag_t[a:b])
+                self.gravity.append(views.gravity)
+                self.q_eval.append(views.q[a:b])
+                self.v_eval.append(views.v[a:b])

@@ -10,7 +10,9 @@ from __future__ import annotations
 import functools
 import os
 import tempfile
+from dataclasses import dataclass
 
+import numba
 import numpy as np
 import pinocchio as pin
 
@@ -96,35 +98,9 @@ class NominalModel:
         """F0 = H0^-1 (-C0 qd - g0), shape (n,), rad/s^2."""
         return pin.aba(self.model, self.data, q, qd, self._zero)
 
-    def all_terms_views(self):
-        """The hot-loop form: one Pinocchio pass filling H0, C0 qd + g0 and g0 in place.
-
-        What the laws ask for per step, all at their evaluation point p:
-
-        ===================  ======================================================================
-        ``oh1994``           H0 (its Cholesky factor: F01, F02; tau = H0 w + g0), C0 v + g0, g0
-        ``pd_gravity``       g0 (the torque); H0, C0 v + g0 (the estimators' model input)
-        ``computed_torque``  H0, C0 v + g0 (the torque and the model input)
-        ``robust_torque``    H0, C0 v + g0 (at q_p, qd_r; the torque and the model input)
-        ``super_twisting``   H0, C0 v + g0
-        ===================  ======================================================================
-
-        Pinocchio's cheapest algorithms for them are ``crba`` + ``nonLinearEffects``
-        + ``computeGeneralizedGravity``, but that is three Python calls: measured in the thesis run (one
-        process, interleaved, 2 cores), the single run costs 7-13 % more per step with them than with one
-        ``computeAllTerms`` (which also computes Jacobians and energies, in C++), and their H0 and g0
-        differ from computeAllTerms' in the last bits, which would move every stored result. A batch uses
-        the same call (its results must be the single run's bit for bit), once per group of arms.
-
-        Returns:
-            ``(update, h0, nle, g0)``: calling ``update(q, qd)`` (``computeAllTerms``) refreshes the
-            three arrays, which are views into a Data workspace of their own (so the other methods
-            cannot overwrite them): h0 shape (n, n) (upper triangle valid), nle and g0 shape (n,).
-        """
-        model, data = self.model, self.model.createData()
-        update = functools.partial(pin.computeAllTerms, model, data)  # no Python frame per call
-        update(np.zeros(self.n_joints), np.zeros(self.n_joints))  # allocates the outputs once
-        return update, data.M, data.nle, data.g
+    def term_views(self) -> "TermViews":
+        """The hot-loop form: this arm's nominal terms, refreshed in place (see :class:`TermViews`)."""
+        return _term_views(self.model)
 
     def joint_limits(self) -> np.ndarray:
         """Joint ranges recorded in the model, shape (n, 2), rad (+-inf where none).
@@ -140,20 +116,105 @@ class NominalModel:
         return out
 
 
-def forest_all_terms_views(nominals: list[NominalModel]):
+@numba.njit(cache=True, nogil=True, inline="always")
+def gravity_torque(ag_t, gravity, g0):
+    """g0 = -A_lin^T g: the generalized gravity from the momentum matrix (``computeAllTerms``' formula).
+
+    ``crba`` in the world convention leaves A = [A_lin; A_ang] = oYcrb J in Pinocchio's Data (the world-frame
+    momentum matrix, linear rows first); -A_lin^T g is the gradient of the potential energy. The sum runs in
+    the order Eigen's product runs it (signs included), so g0 is ``computeAllTerms``' g bit for bit (tested).
+
+    Args:
+        ag_t: A transposed, shape (m, 6) (row i: joint i's column of A; columns 0-2 its linear part), kg m/s.
+        gravity: The gravity vector, shape (3,), m/s^2.
+        g0: Out: the generalized gravity, shape (m,), N m.
+    """
+    for i in range(g0.shape[0]):
+        g0[i] = ((-ag_t[i, 0]) * gravity[0] + (-ag_t[i, 1]) * gravity[1]) + (-ag_t[i, 2]) * gravity[2]
+
+
+@dataclass(frozen=True)
+class TermViews:
+    """The nominal terms of one Pinocchio model (an arm, or a forest of arms) in place, for the hot loop.
+
+    What the laws ask for per step, all at their evaluation point p = (q, v):
+
+    ===================  ======================================================================
+    ``oh1994``           H0 (its Cholesky factor: F01, F02; tau = H0 w + g0), C0 v + g0, g0
+    ``pd_gravity``       g0 (the torque); H0, C0 v + g0 (the estimators' model input)
+    ``computed_torque``  H0, C0 v + g0 (the torque and the model input)
+    ``robust_torque``    H0, C0 v + g0 (at q_p, qd_r; the torque and the model input)
+    ``super_twisting``   H0, C0 v + g0
+    ===================  ======================================================================
+
+    Per step the loop writes p into :attr:`q` and :attr:`v` and calls each of :attr:`calls` in order:
+    Pinocchio's ``crba`` in the world convention (H0, and the momentum matrix A it builds on the way) and
+    ``rnea`` with zero acceleration (C0 v + g0); its compiled kernel then takes g0 from A
+    (:func:`gravity_torque`). These are the cheapest of Pinocchio's algorithms for the three terms, measured
+    (``scripts/bench_floor.py``), and they give ``computeAllTerms``' values bit for bit (which the stored
+    results were computed with; tested): ``crba``'s default local convention and ``nonLinearEffects`` /
+    ``computeGeneralizedGravity`` differ from it in the last bits. Nothing is allocated per step but the
+    bindings' return values.
+
+    Attributes:
+        calls: Zero-argument callables (Pinocchio's C++ through its bindings, no Python frame), in order.
+        q: The evaluation configuration, shape (m,), rad (the loop writes it).
+        v: The evaluation velocity, shape (m,), rad/s (the loop writes it).
+        h0: H0(q), shape (m, m), column-major (Data's own memory), kg m^2; upper triangle valid.
+        nle: C0(q, v) v + g0(q), shape (m,), N m (Data's own memory).
+        ag_t: The momentum matrix A transposed, shape (m, 6) (Data's own memory), for :func:`gravity_torque`.
+        gravity: The model's gravity vector, shape (3,), m/s^2.
+        g0: g0(q), shape (m,), N m: written by :func:`gravity_torque`, not by ``calls``.
+    """
+
+    calls: tuple
+    q: np.ndarray
+    v: np.ndarray
+    h0: np.ndarray
+    nle: np.ndarray
+    ag_t: np.ndarray
+    gravity: np.ndarray
+    g0: np.ndarray
+
+    def update(self, q: np.ndarray, v: np.ndarray) -> None:
+        """Refreshes every term at (q, v) from Python (g0 included): what one step of the loop does."""
+        self.q[:] = q
+        self.v[:] = v
+        for call in self.calls:
+            call()
+        gravity_torque(self.ag_t, self.gravity, self.g0)
+
+
+def _term_views(model: "pin.Model") -> TermViews:
+    data = model.createData()
+    m = model.nv
+    q, v, zero_acc = np.zeros(model.nq), np.zeros(m), np.zeros(m)
+    calls = (functools.partial(pin.crba, model, data, q, pin.Convention.WORLD),
+             functools.partial(pin.rnea, model, data, q, v, zero_acc))
+    for call in calls:  # fills the outputs once (Data holds them from its creation: no reallocation later)
+        call()
+    h0, nle, ag_t = data.M, data.tau, data.Ag.T
+    if not (h0.flags.f_contiguous and nle.flags.c_contiguous and ag_t.flags.c_contiguous and ag_t.shape == (m, 6)):
+        raise RuntimeError("nominal terms: Pinocchio's Data arrays are not laid out as the loop reads them")
+    views = TermViews(calls=calls, q=q, v=v, h0=h0, nle=nle, ag_t=ag_t,
+                      gravity=np.array(model.gravity.linear, dtype=float), g0=np.zeros(m))
+    views.update(q, v)
+    return views
+
+
+def forest_term_views(nominals: list[NominalModel]) -> TermViews:
     """The hot-loop form of R nominal models at once: one Pinocchio pass over a forest of R trees.
 
     Pinocchio has no batched API, but a model whose universe carries R independent arms is one:
     its joint-space quantities are block-diagonal, block r being arm r's (bit for bit, tested).
-    One ``computeAllTerms`` call then costs the Python dispatch once instead of R times.
+    One call of each of Pinocchio's algorithms then costs the Python dispatch once instead of R times.
 
     Args:
         nominals: R nominal models with the same number of joints n, all under the same gravity.
 
     Returns:
-        ``(update, h0, nle, g0)``: ``update(q, qd)`` with q, qd of shape (R n,) (run r's block is
-        [r n, (r + 1) n)) refreshes h0 shape (R n, R n) (upper triangle of each diagonal block
-        valid), nle and g0 shape (R n,).
+        The forest's :class:`TermViews` (m = R n): run r's block is [r n, (r + 1) n) of q, v, nle, g0 and
+        of ag_t's rows, and the diagonal block [r n, (r + 1) n)^2 of h0 (its upper triangle valid).
     """
     forest = pin.Model()
     firsts = []
@@ -177,8 +238,5 @@ def forest_all_terms_views(nominals: list[NominalModel]):
     forest.armature = np.concatenate([np.asarray(n.model.armature, float) for n in nominals])
     forest.gravity = nominals[0].model.gravity
     if any(not np.array_equal(n.model.gravity.linear, forest.gravity.linear) for n in nominals):
-        raise ValueError("forest_all_terms_views: the nominal models differ in gravity")
-    data = forest.createData()
-    update = functools.partial(pin.computeAllTerms, forest, data)
-    update(np.zeros(forest.nq), np.zeros(forest.nv))
-    return update, data.M, data.nle, data.g
+        raise ValueError("forest_term_views: the nominal models differ in gravity")
+    return _term_views(forest)

@@ -10,7 +10,8 @@ Like dm_control's ``Environment.step``, the loop only orchestrates. Per control 
 and copies state and signals into preallocated arrays. Nothing logged feeds back into the
 simulation. The built-in composition runs as one compiled call per step (:func:`_lockstep`: the law's
 torque, the log row, the actuator, the plant's physics steps and the next step's sensor, estimator and
-evaluation point) and one Pinocchio call for the nominal terms between two such calls; any other
+evaluation point) and two Pinocchio calls for the nominal terms between two such calls (crba and rnea; the
+kernel takes g0 from crba's momentum matrix: :class:`vsc_robot.nominal.TermViews`); any other
 controller follows the protocol of :mod:`vsc_robot.controller`, its returned torque is what the plant
 gets, and the rest of its step is one compiled call too (:func:`_protocol_step`).
 
@@ -194,10 +195,11 @@ def _sense_and_estimate(k, ws, lay, est_mat, law_mat, est_kind, law_kind, reads_
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _command_and_record(k, ws, lay, law_mat, law_kind, h0, nle, g0, qpos, qvel, ctrl, tau_applied, ref, log, vmax):
+def _command_and_record(k, ws, lay, law_mat, law_kind, h0, nle, ag_t, gravity, g0, qpos, qvel, ctrl, tau_applied,
+                        ref, log, vmax):
     """The law's torque of step k, the log row and the actuator command (fused); False if the run diverged."""
     bus = _block(ws, lay, WS.bus)
-    step_post(k, ref, bus, law_kind, _block(ws, lay, WS.law_st), law_mat, h0, nle, g0)
+    step_post(k, ref, bus, law_kind, _block(ws, lay, WS.law_st), law_mat, h0, nle, ag_t, gravity, g0)
     return _record(k, qpos, qvel, _block(ws, lay, WS.q_meas)[0], bus[BUS.tau], tau_applied,
                    _block(ws, lay, WS.est_out),
                    _block(ws, lay, WS.law_sig), _block(ws, lay, WS.est_sig), _block(ws, lay, WS.act), ctrl, log, vmax)
@@ -205,8 +207,8 @@ def _command_and_record(k, ws, lay, law_mat, law_kind, h0, nle, g0, qpos, qvel, 
 
 #: The arrays of one run in the loop's address table (rows of ``tbl[r]``, see :func:`vsc_robot.jit.table_row`),
 #: rebuilt inside :func:`_lockstep` without a copy: one table instead of 15 array arguments per step.
-SLOT = rows("RunSlots", "ws", "lay", "est_mat", "law_mat", "h0", "nle", "g0", "qpos", "qvel", "ctrl", "tau_applied",
-            "ref", "noise", "log", "vmax", "state", "q_eval", "v_eval")
+SLOT = rows("RunSlots", "ws", "lay", "est_mat", "law_mat", "h0", "nle", "ag_t", "gravity", "g0", "qpos", "qvel",
+            "ctrl", "tau_applied", "ref", "noise", "log", "vmax", "state", "q_eval", "v_eval")
 #: The loop's header (int64): MuJoCo's C ``mj_step`` and the model and data it steps (addresses; 0: the loop
 #: steps the plant from Python), physics steps per control period, control steps of the run.
 HDR = rows("LoopHeader", "mj_step", "model", "data", "n_sub", "n_steps")
@@ -246,7 +248,8 @@ def _lockstep(k, mode, tbl, hdr, est_kind, law_kind, reads_true_state):
 
     ``tbl`` shape (R, len(SLOT), 4) holds each run's arrays by address (:data:`SLOT`), ``hdr`` the
     header (:data:`HDR`). Per active run r, ``mode`` POST or POST_STEP_PRE: the law's torque of step k
-    from the nominal terms in its h0, nle, g0 (:func:`_command_and_record`); a run failing its check is
+    from the nominal terms in its h0, nle and (from ag_t and gravity) g0 (:func:`_command_and_record`); a run
+    failing its check is
     deactivated (its state row: active 0, failed_at k) and, in a batch, its velocity zeroed (a passive arm
     released from rest stays bounded, so it cannot disturb the shared simulator). POST_STEP_PRE then
     does the control period's ``n_sub`` physics steps (MuJoCo's C ``mj_step`` on the shared model, ctrl
@@ -268,7 +271,8 @@ def _lockstep(k, mode, tbl, hdr, est_kind, law_kind, reads_true_state):
             lay = numba.carray(jit.i64_pointer(t[SLOT.lay, jit.ADDR]), (t[SLOT.lay, jit.D0], t[SLOT.lay, jit.D1]))
             qvel = _vec(t[SLOT.qvel])
             if _command_and_record(k, ws, lay, _mat(t[SLOT.law_mat]), law_kind, _fmat(t[SLOT.h0]), _vec(t[SLOT.nle]),
-                                   _vec(t[SLOT.g0]), _vec(t[SLOT.qpos]), qvel, _vec(t[SLOT.ctrl]),
+                                   _mat(t[SLOT.ag_t]), _vec(t[SLOT.gravity]), _vec(t[SLOT.g0]), _vec(t[SLOT.qpos]),
+                                   qvel, _vec(t[SLOT.ctrl]),
                                    _vec(t[SLOT.tau_applied]), _cube(t[SLOT.ref]), _cube(t[SLOT.log]),
                                    _vec(t[SLOT.vmax])[0]):
                 n_active += 1
@@ -353,7 +357,8 @@ def address_table(runs: list[dict[str, np.ndarray]]) -> np.ndarray:
     for r, arrays in enumerate(runs):
         for name in SLOT._fields:
             a = arrays[name]
-            ndim = {"h0": 2, "ws": 2, "lay": 2, "est_mat": 2, "law_mat": 2, "noise": 2, "ref": 3, "log": 3}.get(name, 1)
+            ndim = {"h0": 2, "ws": 2, "lay": 2, "est_mat": 2, "law_mat": 2, "noise": 2, "ag_t": 2, "ref": 3,
+                    "log": 3}.get(name, 1)
             order_ok = (a.strides[0] == a.itemsize) if name == "h0" else a.flags.c_contiguous
             want = np.int64 if name in ("lay", "state") else np.float64
             if a.ndim != ndim or a.dtype != want or not order_ok:
@@ -427,22 +432,23 @@ def simulate(plant: Plant, controller, *, q0: np.ndarray, qd0: np.ndarray, durat
         log = np.empty((len(LOG) + len(names), n_steps, n))
         est, law = c.estimator, c.law
         ws, lay = pack_workspace(c, sensor, act)
-        q_eval = _block_view(ws, lay, WS.bus)[BUS.q_eval]
-        v_eval = _block_view(ws, lay, WS.bus)[BUS.v_eval]
         ek, lk, true_state = est.code, law.code, c.reads_true_state
         est_mat, law_mat = est.mat, law.mat
-        all_terms, h0, nle, g0 = c.all_terms, c.h0, c.nle, c.g0
+        terms = c.terms
         state = np.array([[1, -1]], dtype=np.int64)
-        arrays = [{"ws": ws, "lay": lay, "est_mat": est_mat, "law_mat": law_mat, "h0": h0, "nle": nle, "g0": g0,
-                   "qpos": qpos, "qvel": qvel, "ctrl": ctrl, "tau_applied": tau_applied, "ref": ref, "noise": noise,
-                   "log": log, "vmax": np.array([vmax]), "state": state[0], "q_eval": q_eval, "v_eval": v_eval}]
+        arrays = [{"ws": ws, "lay": lay, "est_mat": est_mat, "law_mat": law_mat, "h0": terms.h0, "nle": terms.nle,
+                   "ag_t": terms.ag_t, "gravity": terms.gravity, "g0": terms.g0, "qpos": qpos, "qvel": qvel,
+                   "ctrl": ctrl, "tau_applied": tau_applied, "ref": ref, "noise": noise, "log": log,
+                   "vmax": np.array([vmax]), "state": state[0], "q_eval": terms.q, "v_eval": terms.v}]
         tbl = address_table(arrays)  # ``arrays`` keeps every array the table points to alive until the return
         hdr = loop_header(plant, n_sub, n_steps)
         kern = _compiled(_lockstep, 0, PRE, tbl, hdr, ek, lk, true_state)
         kern(0, PRE, tbl, hdr, ek, lk, true_state)
         in_c = bool(hdr[HDR.mj_step])
+        nominal_calls = terms.calls
         for k in range(n_steps):
-            all_terms(q_eval, v_eval)
+            for call in nominal_calls:
+                call()
             if not kern(k, POST_STEP_PRE if in_c else POST, tbl, hdr, ek, lk, true_state):
                 raise SimulationDiverged(divergence_reason(k, k * control_dt, log[LOG.qd, k], log[LOG.tau_cmd, k],
                                                            vmax))
@@ -631,9 +637,10 @@ def simulate_batch(plant: BatchPlant, controller: CompositionBatch, *, q0: np.nd
     state[:, RUN_STATE.active] = 1
     state[:, RUN_STATE.failed_at] = -1
     comps = controller.compositions
-    nominal = controller.nominal_terms  # per run (h0, nle, g0, q_eval, v_eval) and the Pinocchio calls
+    nominal = controller.nominal_terms  # per run (h0, nle, ag_t, gravity, g0, q_eval, v_eval) and the Pinocchio calls
     arrays = [{"ws": ws[r], "lay": lay, "est_mat": est_mat[r], "law_mat": law_mat[r], "h0": nominal.h0[r],
-               "nle": nominal.nle[r], "g0": nominal.g0[r], "qpos": qpos[r], "qvel": qvel[r], "ctrl": ctrl[r],
+               "nle": nominal.nle[r], "ag_t": nominal.ag_t[r], "gravity": nominal.gravity[r], "g0": nominal.g0[r],
+               "qpos": qpos[r], "qvel": qvel[r], "ctrl": ctrl[r],
                "tau_applied": tau_applied[r], "ref": ref[r], "noise": noise[r], "log": logs[r], "vmax": vmax[r:r + 1],
                "state": state[r], "q_eval": nominal.q_eval[r], "v_eval": nominal.v_eval[r]} for r in range(R)]
     tbl = address_table(arrays)  # ``arrays`` keeps every array the table points to alive until the return
@@ -644,8 +651,8 @@ def simulate_batch(plant: BatchPlant, controller: CompositionBatch, *, q0: np.nd
     kern(0, PRE, tbl, hdr, ek, lk, true_state)
     in_c = bool(hdr[HDR.mj_step])
     for k in range(n_steps):
-        for update, q_stack, v_stack in terms:
-            update(q_stack, v_stack)
+        for call in terms:
+            call()
         if not kern(k, POST_STEP_PRE if in_c else POST, tbl, hdr, ek, lk, true_state):
             break  # every run failed its check
         if not in_c:

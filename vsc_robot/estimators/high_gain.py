@@ -62,6 +62,9 @@ def prepare(params: HighGainParams, n: int, h: float) -> tuple[np.ndarray, np.nd
     mat = stacked_update_matrix(discretize(params.eps, params.alpha1, params.alpha2, h), n)
     if not params.model_input:
         mat[:, ROWS.d_prev * n:(ROWS.d_prev + 1) * n] = 0.0
+    joint_of_row, joint_of_col = np.arange(2 * n) % n, np.arange(_N_Z * n) % n
+    if np.any(mat[joint_of_row[:, None] != joint_of_col[None, :]] != 0.0):
+        raise AssertionError("high_gain: K couples joints; update() reads only its block diagonal")
     return st, mat
 
 
@@ -80,12 +83,18 @@ def update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e
         st[ROWS.e1_now, i] = q_meas[i] - theta_d[i]
         st[ROWS.d_prev, i] = d_model[i]
     if k > 0:
-        for r in range(2 * n):
-            acc = 0.0
+        # K is block-diagonal (the joints' observers are independent; prepare checks it): only joint i's column
+        # of each block can be nonzero. The sum keeps K @ z's order over the nonzero terms and starts at +0, so
+        # it is the dense product bit for bit (a zero term never changes a sum that starts at +0; finite z).
+        for i in range(n):
+            acc1 = 0.0
+            acc2 = 0.0
             for row in range(_N_Z):
-                for j in range(n):
-                    acc += mat[r, row * n + j] * st[row, j]
-            st[ROWS.next_e1_hat + r // n, r % n] = acc
+                z = st[row, i]
+                acc1 += mat[i, row * n + i] * z
+                acc2 += mat[n + i, row * n + i] * z
+            st[ROWS.next_e1_hat, i] = acc1
+            st[ROWS.next_e2_hat, i] = acc2
         for i in range(n):
             st[ROWS.e1_hat, i] = st[ROWS.next_e1_hat, i]
             st[ROWS.e2_hat, i] = st[ROWS.next_e2_hat, i]

@@ -41,6 +41,29 @@ def cholesky_solve(chol, b, out):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def cholesky_solve2(chol, b1, b2, out1, out2):
+    """:func:`cholesky_solve` for two right-hand sides at once: the same operations for each (bit for bit), the
+    two substitutions interleaved so that their division chains overlap."""
+    n = b1.shape[0]
+    for i in range(n):
+        acc1 = b1[i]
+        acc2 = b2[i]
+        for j in range(i):
+            acc1 -= chol[i, j] * out1[j]
+            acc2 -= chol[i, j] * out2[j]
+        out1[i] = acc1 / chol[i, i]
+        out2[i] = acc2 / chol[i, i]
+    for i in range(n - 1, -1, -1):
+        acc1 = out1[i]
+        acc2 = out2[i]
+        for j in range(i + 1, n):
+            acc1 -= chol[j, i] * out1[j]
+            acc2 -= chol[j, i] * out2[j]
+        out1[i] = acc1 / chol[i, i]
+        out2[i] = acc2 / chol[i, i]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def clamp_torque(tau, tau_max):
     """tau_i <- sat[-L_i, L_i](tau_i) in place; returns True if any joint was clamped."""
     clamped = False

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from vsc_robot.laws.common import cholesky_solve, cholesky_upper, mass_times_plus
+from vsc_robot.laws.common import cholesky_solve, cholesky_solve2, cholesky_upper, mass_times_plus
 from vsc_robot.layout import rows
 from vsc_robot.parts import own_table, param
 
@@ -41,7 +41,7 @@ ROWS = rows("Oh1994Rows",
             # signals logged per step
             "sigma_hat", "u", "sat_a", "sat_b",
             # scratch
-            "f01", "f02", "w", "qd_hat", "tmp")
+            "f01", "f02", "w", "qd_hat", "tmp", "tmp2", "rho")
 SIGNALS = ("sigma_hat", "u", "sat_a", "sat_b")
 SIGNAL_INFO = {
     "sigma_hat": ("sliding variable on the estimates m e1_hat + e2_hat", "rad/s"),
@@ -204,15 +204,27 @@ def command(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, 
     f01 = st[ROWS.f01]
     f02 = st[ROWS.f02]
     tmp = st[ROWS.tmp]
+    tmp2 = st[ROWS.tmp2]
     cholesky_upper(h0, chol)
     for i in range(n):
         tmp[i] = g0[i] - nle[i]  # -C0 v
-    cholesky_solve(chol, tmp, f01)
+        tmp2[i] = -g0[i]
+    cholesky_solve2(chol, tmp, tmp2, f01, f02)
+    qd_hat = st[ROWS.qd_hat]
     for i in range(n):
-        tmp[i] = -g0[i]
-    cholesky_solve(chol, tmp, f02)
+        qd_hat[i] = theta_d_dot[i] + e2_hat[i]
+    # rho_i = c_i + sum_p a_ip |qd_j qd_k| over the pairs p = (j <= k) in row-major order (np.triu_indices):
+    # each joint's sum in that order (bit for bit the per-joint loop), all joints' sums advanced together.
+    rho = st[ROWS.rho]
     for i in range(n):
-        st[ROWS.qd_hat, i] = theta_d_dot[i] + e2_hat[i]
+        rho[i] = st[ROWS.rho_const, i]
+    p = 0
+    for j in range(n):
+        for kk in range(j, n):
+            pair = abs(qd_hat[j] * qd_hat[kk])
+            for i in range(n):
+                rho[i] += rho_quad[i, p] * pair
+            p += 1
     boundary_layer = st[ROWS.boundary_layer, 0] > 0.0
     mu = st[ROWS.mu, 0]
     for i in range(n):
@@ -222,13 +234,7 @@ def command(k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, 
         sigma = m * e1h + e2h
         a_raw = m * e2h + f01[i]
         a = min(max(a_raw, st[ROWS.sat_a_min, i]), st[ROWS.sat_a_max, i])
-        rho = st[ROWS.rho_const, i]
-        p = 0
-        for j in range(n):  # pairs j <= k in row-major order, as np.triu_indices
-            for kk in range(j, n):
-                rho += rho_quad[i, p] * abs(st[ROWS.qd_hat, j] * st[ROWS.qd_hat, kk])
-                p += 1
-        b_raw = rho + st[ROWS.beta, i]
+        b_raw = rho[i] + st[ROWS.beta, i]
         b = min(max(b_raw, st[ROWS.sat_b_min, i]), st[ROWS.sat_b_max, i])
         if boundary_layer:
             sw = min(max(sigma / mu, -1.0), 1.0)
