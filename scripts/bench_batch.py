@@ -7,13 +7,14 @@ and run by vsc_robot.simulate.simulate_batch in this process (no pool: the close
 * the cost per run-step: batch wall time / (R x control steps), reset and trajectory views included;
 * the batched floor per run-step (scripts/bench_floor.py): one bare ``mj_step`` of the same R-arm model,
   per arm, + Pinocchio's crba + nle + gravity of one arm; their ratio (target <= 1.5x);
-* the spread of the cost per run-step from R = 8 to 64 (target: within 20 %);
+* the spread of the cost per run-step from R = 8 to 64 (target: within 20 %), and the spreads of the floor
+  and of the ratio beside it (a floor that falls with R takes the loop's cost with it);
 * where the cost per run-step goes: the loop's own Pinocchio calls timed alone, the bare mj_step, and the
   rest (the compiled kernel, Python per step, the trajectories' views);
 * the memory the batch's log takes (preallocated, R x rows x steps x n float64: the loop writes each
   step's row in place instead of appending; this is the memory-for-speed trade).
 
-Loop and floors are interleaved, best of --repeats. Compare the ratios, not the microseconds (shared machine).
+Loop and floors are interleaved, and every repetition measures every size (rotated order); best of --repeats. Compare the ratios, not the microseconds (shared machine).
 
     python scripts/bench_batch.py [--duration S] [--repeats R] [--sizes 8 32 64] [--scenarios oh1994_two_link panda]
 """
@@ -43,43 +44,54 @@ def setups_for(name: str, n_runs: int, duration: float) -> list:
             for p in loads]
 
 
-def bench(name: str, sizes: list[int], duration: float, repeats: int) -> list[float]:
-    """Prints one line per batch size; returns the costs per run-step, us."""
-    costs = []
+def bench(name: str, sizes: list[int], duration: float, repeats: int) -> tuple[list[float], list[float]]:
+    """Prints one line per batch size; returns the costs per run-step and the floors, us.
+
+    Every repetition measures every size (the sizes in a rotated order), so that a change of the machine's
+    speed during the invocation reaches all sizes alike: the spread compares sizes, not moments.
+    """
     one = setups_for(name, 1, duration)[0]
+    n_steps = len(one.controller.ref)
     terms_once = bench_floor.terms_timer(one.controller.nominal.model)
+    cases = []
     for R in sizes:
         batch = build_batch(setups_for(name, R, duration))
-        n_steps = len(one.controller.ref)
         out = simulate_batch_setups(batch)  # compile (or load from numba's cache), first touch of the log
         if any(not hasattr(o, "t") for o in out):
             print(f"{name} R={R}: a run diverged ({next(o for o in out if not hasattr(o, 't'))}); figures cover the batch")
-        rows = len(LOG) + len(batch.controller.signal_names)
-        log_mb = R * rows * n_steps * batch.plant.n_joints * 8 / 1e6
         del out
-        xml = batch.plant.model  # the batch's own compiled model: the floor steps the same R-arm model
-        step_once = _step_timer(xml, R)
-        loop, step, terms, own_terms = [], [], [], []
-        for _ in range(repeats):
+        # the batch's own compiled model: the floor steps the same R-arm model
+        cases.append({"R": R, "batch": batch, "step_once": _step_timer(batch.plant.model, R),
+                      "loop": [], "step": [], "terms": [], "own_terms": []})
+    for rep in range(repeats):
+        for c in cases[rep % len(cases):] + cases[:rep % len(cases)]:
+            R, batch = c["R"], c["batch"]
             t0 = time.perf_counter()
             simulate_batch_setups(batch)
-            loop.append((time.perf_counter() - t0) / (R * n_steps) * 1e6)
-            step.append(step_once())
-            terms.append(terms_once()["floor"])
-            own_terms.append(_own_terms_us(batch, n_steps))
-        loop_us, floor = min(loop), min(step) + min(terms)
-        per_repeat = sorted(lp / (st + tm) for lp, st, tm in zip(loop, step, terms))
+            c["loop"].append((time.perf_counter() - t0) / (R * n_steps) * 1e6)
+            c["step"].append(c["step_once"]())
+            c["terms"].append(terms_once()["floor"])
+            c["own_terms"].append(_own_terms_us(batch, n_steps))
+    costs, floors = [], []
+    for c in cases:
+        R, batch = c["R"], c["batch"]
+        rows = len(LOG) + len(batch.controller.signal_names)
+        log_mb = R * rows * n_steps * batch.plant.n_joints * 8 / 1e6
+        loop_us, floor = min(c["loop"]), min(c["step"]) + min(c["terms"])
+        per_repeat = sorted(lp / (st + tm) for lp, st, tm in zip(c["loop"], c["step"], c["terms"]))
         costs.append(loop_us)
+        floors.append(floor)
         print(f"{name:16s} R={R:3d}: {loop_us:6.2f} us per run-step; floor {floor:5.2f} (batched mj_step "
-              f"{min(step):.2f} + nominal terms {min(terms):.2f} per arm) -> {loop_us / floor:4.2f} x "
+              f"{min(c['step']):.2f} + nominal terms {min(c['terms']):.2f} per arm) -> {loop_us / floor:4.2f} x "
               f"(target <= 1.5: {'met' if loop_us / floor <= 1.5 else 'NOT met'}; within each repetition median "
               f"{per_repeat[len(per_repeat) // 2]:.2f} x); log {log_mb:.0f} MB")
         n_sub = round(one.scenario.control_dt / batch.plant.dt)
-        rest = loop_us - min(own_terms) - n_sub * min(step)
+        rest = loop_us - min(c["own_terms"]) - n_sub * min(c["step"])
         print(f"{'':16s}        where it goes, us per run-step: the loop's Pinocchio calls (crba + rnea per group "
-              f"of up to {ARMS_PER_MODEL} arms) {min(own_terms):.2f}, {n_sub} bare mj_step {n_sub * min(step):.2f}, the rest (kernel: sensor, "
-              f"estimator, law, log, actuator; Python per step; trajectories) {rest:.2f}")
-    return costs
+              f"of up to {ARMS_PER_MODEL} arms) {min(c['own_terms']):.2f}, {n_sub} bare mj_step "
+              f"{n_sub * min(c['step']):.2f}, the rest (kernel: sensor, estimator, law, log, actuator; Python per "
+              f"step; trajectories) {rest:.2f}")
+    return costs, floors
 
 
 def _own_terms_us(batch, n_steps: int) -> float:
@@ -117,11 +129,15 @@ def main() -> None:
     args = ap.parse_args()
     t0, load0 = time.perf_counter(), os.getloadavg()[0]
     for name in args.scenarios:
-        costs = bench(name, args.sizes, args.duration, args.repeats)
+        costs, floors = bench(name, args.sizes, args.duration, args.repeats)
         if len(costs) > 1:
             spread = max(costs) / min(costs) - 1
-            print(f"{name}: cost per run-step from R={args.sizes[0]} to {args.sizes[-1]}: spread {spread:.0%} "
-                  f"(target within 20 %: {'met' if spread <= 0.2 else 'NOT met'})")
+            ratios = [c / f for c, f in zip(costs, floors)]
+            trend = "falls" if costs[-1] < costs[0] else "grows"
+            print(f"{name}: cost per run-step from R={args.sizes[0]} to {args.sizes[-1]}: spread {spread:.0%}, it "
+                  f"{trend} with R (target within 20 %: {'met' if spread <= 0.2 else 'NOT met'}); the floor's spread "
+                  f"{max(floors) / min(floors) - 1:.0%} (MuJoCo's fixed cost per step shared by more arms), the "
+                  f"ratio's {max(ratios) / min(ratios) - 1:.0%}")
     print(f"(took {time.perf_counter() - t0:.0f} s; load average {os.getloadavg()[0]:.1f}, at the start {load0:.1f}: "
           "other processes share these cores, compare ratios from one invocation)")
 

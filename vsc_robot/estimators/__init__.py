@@ -85,7 +85,7 @@ def update(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_
     MODULES[KINDS[kind]].update(k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat)
 
 
-@_overload(update, prefer_literal=True)
+@_overload(update, prefer_literal=True, inline="always")
 def _update(kind, k, st, mat, q_meas, qd_true, theta_d, theta_d_dot, d_model, e1_hat, e2_hat):
     if not isinstance(kind, _nbtypes.IntegerLiteral):
         raise _TypingError("estimators.update: the kind code must be a compile-time literal (compile the kernel "

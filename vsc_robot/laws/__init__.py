@@ -85,7 +85,7 @@ def _literal_module(kind, what: str):
     return MODULES[KINDS[kind.literal_value]]
 
 
-@_overload(evaluation_point, prefer_literal=True)
+@_overload(evaluation_point, prefer_literal=True, inline="always")
 def _evaluation_point(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eval, v_eval):
     fn = _literal_module(kind, "evaluation_point").evaluation_point
 
@@ -94,7 +94,7 @@ def _evaluation_point(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eva
     return impl
 
 
-@_overload(command, prefer_literal=True)
+@_overload(command, prefer_literal=True, inline="always")
 def _command(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model):
     fn = _literal_module(kind, "command").command
 
