@@ -270,18 +270,20 @@ def _lockstep(k, mode, tbl, hdr, est_kind, law_kind, reads_true_state):
             ws = _mat(t[SLOT.ws])
             lay = numba.carray(jit.i64_pointer(t[SLOT.lay, jit.ADDR]), (t[SLOT.lay, jit.D0], t[SLOT.lay, jit.D1]))
             qvel = _vec(t[SLOT.qvel])
-            if _command_and_record(k, ws, lay, _mat(t[SLOT.law_mat]), law_kind, _fmat(t[SLOT.h0]), _vec(t[SLOT.nle]),
-                                   _mat(t[SLOT.ag_t]), _vec(t[SLOT.gravity]), _vec(t[SLOT.g0]), _vec(t[SLOT.qpos]),
-                                   qvel, _vec(t[SLOT.ctrl]),
-                                   _vec(t[SLOT.tau_applied]), _cube(t[SLOT.ref]), _cube(t[SLOT.log]),
-                                   _vec(t[SLOT.vmax])[0]):
-                n_active += 1
-            else:
+            ok = _command_and_record(k, ws, lay, _mat(t[SLOT.law_mat]), law_kind, _fmat(t[SLOT.h0]), _vec(t[SLOT.nle]),
+                                     _mat(t[SLOT.ag_t]), _vec(t[SLOT.gravity]), _vec(t[SLOT.g0]), _vec(t[SLOT.qpos]),
+                                     qvel, _vec(t[SLOT.ctrl]), _vec(t[SLOT.tau_applied]), _cube(t[SLOT.ref]),
+                                     _cube(t[SLOT.log]), _vec(t[SLOT.vmax])[0])
+            if not ok:
                 state[RUN_STATE.active] = 0
                 state[RUN_STATE.failed_at] = k
                 if R > 1:
                     for i in range(qvel.shape[0]):
                         qvel[i] = 0.0
+            # Read back, not counted from ``ok``: numba's dead-code elimination (run when it inlines the parts'
+            # kernels) drops stores into an array made by numba.carray that nothing reads afterwards, as it cannot
+            # see that the memory is the caller's. This read keeps the stores (tests/test_batch.py checks them).
+            n_active += state[RUN_STATE.active]
         if n_active == 0 or mode == POST:
             return n_active
         for _ in range(hdr[HDR.n_sub]):
