@@ -61,6 +61,12 @@ check_registry("law", MODULES)
 # The compiled dispatch, derived from MODULES: numba overloads specialised on the kind code as a literal
 # (vsc_robot.jit compiles the loop's kernels with the kinds as literals), so a run compiles only its own law.
 # In Python (numba disabled, or a call from Python code) they look the module up.
+# Measured per run-step in the batched loop (Panda, 32 runs; scripts/bench_batch.py): a call to a separately
+# compiled kernel with a dozen array arguments costs ~0.1-0.4 us, mostly their reference counts. So the small
+# evaluation_point (and each estimator's update, vsc_robot.estimators) is inlined into the loop's kernel
+# (inline="always"); the law's command, whose inlining doubled the loop's compile time (7.7 -> 14.8 s), stays
+# a call but is compiled without reference counting (``_nrt: False``: it only reads and writes the arrays it is
+# given), which takes the call's cost from ~0.25 to ~0.08 us (two-link arm).
 from numba.core import types as _nbtypes  # noqa: E402
 from numba.core.errors import TypingError as _TypingError  # noqa: E402
 from numba.extending import overload as _overload  # noqa: E402
@@ -94,7 +100,7 @@ def _evaluation_point(kind, st, mat, theta_d, theta_d_dot, e1_hat, e2_hat, q_eva
     return impl
 
 
-@_overload(command, prefer_literal=True, inline="always")
+@_overload(command, prefer_literal=True, jit_options={"_nrt": False})
 def _command(kind, k, st, mat, theta_d, theta_d_dot, theta_d_ddot, e1_hat, e2_hat, h0, nle, g0, tau, d_model):
     fn = _literal_module(kind, "command").command
 
