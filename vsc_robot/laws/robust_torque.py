@@ -16,7 +16,7 @@ step, on the estimate (e1_hat, e2_hat) and the integral z (rad s) of the project
 
 then clamped to the known effort limits. q_p = theta_d + e1p; H0 includes the nominal rotor
 inertia (Pinocchio ``model.armature``); H0 qdd_r + C0 qd_r + g0 is one inverse-dynamics term,
-RNEA0(q_p, qd_r, qdd_r), evaluated from one ``computeAllTerms`` at (q_p, qd_r).
+RNEA0(q_p, qd_r, qdd_r), evaluated from the nominal terms at (q_p, qd_r) (H0 and C0 qd_r + g0: crba and rnea).
 
 **No ratio condition.** With the energy V = 1/2 s^T H(q) s and the skew symmetry of H' - 2C,
 
