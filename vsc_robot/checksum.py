@@ -83,3 +83,221 @@ class CrcWriter:
         self.crc = zlib.crc32(view, self.crc) if crc is None else crc32_combine(self.crc, crc, view.nbytes)
         self.f.write(view)
         self.size += view.nbytes
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# crc32: zlib.crc32's value, by carry-less multiplication (PCLMULQDQ) where the CPU has it.
+#
+# The CRC of a message M(x) is M(x) x^32 mod P(x) (bits reflected: bit 0 of a byte is the highest power). A
+# 128-bit block B followed by k more bits contributes B(x) x^k mod P, and a block splits into its 64-bit halves,
+# so a running 128-bit remainder R = (lo, hi) moves k bits on as clmul(lo, x^(k+64) mod P) ^ clmul(hi, x^k mod P):
+# two 64 x 33-bit carry-less products, a 96-bit result that is xor-ed into the block k bits on ("folding"). Four
+# remainders fold 512 bits at a time (independent chains: the multiplier's latency is hidden), are folded into
+# one, which folds 128 bits at a time, and the last 128 bits are reduced to 32 by two more folds and a Barrett
+# reduction (quotient by clmul with floor(x^64 / P), product by P). Intel, "Fast CRC Computation for Generic
+# Polynomials Using PCLMULQDQ Instruction" (2009); the constants are Linux's crc32-pclmul_asm.S (zlib-ng's
+# crc32_fold_pclmulqdq has the same), the powers x^k mod P for the reflected polynomial, shifted by one bit
+# (a reflected product has its result one bit off).
+
+#: Fold by 4 x 128 bits: x^(4*128+64-1) and x^(4*128-1) mod P, reflected (Linux: R1, R2).
+_K1, _K2 = 0x154442BD4, 0x1C6E41596
+#: Fold by 128 bits: x^(128+64-1) and x^(128-1) mod P, reflected (R3, R4).
+_K3, _K4 = 0x1751997D0, 0x0CCAA009E
+#: 64 -> 32 bits: x^(64-1) mod P, reflected (R5).
+_K5 = 0x163CD6124
+#: Barrett reduction: P itself and mu = floor(x^64 / P), reflected (Linux: P', u').
+_P_BARRETT, _MU_BARRETT = 0x1DB710641, 0x1F7011641
+
+_MASK32 = 0xFFFFFFFF
+#: Inputs below this many bytes go to zlib.crc32: the fold's setup and numba's dispatch cost a few microseconds,
+#: zlib's table loop does 4 KB in ~2 us.
+SMALL_BYTES = 4096
+
+
+def pclmul_usable(machine: str, cpu_features: dict | None, jit_disabled: bool) -> bool:
+    """Whether the PCLMULQDQ kernel may be compiled here: an x86-64 CPU with pclmul, and numba's JIT on.
+
+    Pure (the caller passes what it found), so that the decision is made, and tested, without compiling anything:
+    an aarch64 install must never reach the x86 intrinsic.
+
+    Args:
+        machine: ``platform.machine()``.
+        cpu_features: ``llvmlite.binding.get_host_cpu_features()`` as a dict (feature name -> bool), or None if
+            it could not be read.
+        jit_disabled: ``numba.config.DISABLE_JIT`` (NUMBA_DISABLE_JIT=1: the njit functions would run as Python).
+    """
+    if jit_disabled or machine.lower() not in ("x86_64", "amd64") or not cpu_features:
+        return False
+    return bool(cpu_features.get("pclmul")) and bool(cpu_features.get("sse2", True))
+
+
+def _host_pclmul_usable() -> bool:
+    import platform
+
+    try:
+        import numba
+        import llvmlite.binding as llvm
+
+        features = dict(llvm.get_host_cpu_features())
+        disabled = bool(numba.config.DISABLE_JIT)
+    except Exception:  # no numba, or llvmlite cannot read the host's features: zlib.crc32
+        return False
+    return pclmul_usable(platform.machine(), features, disabled)
+
+
+#: Decided at import, before anything compiles (the kernel below compiles on its first call only).
+PCLMUL = _host_pclmul_usable()
+
+
+def crc32_fallback(data, value: int = 0) -> int:
+    """The portable path: ``zlib.crc32(data, value)`` (used without pclmul, with the JIT off, and for small inputs)."""
+    return zlib.crc32(data, value)
+
+
+if PCLMUL:
+    import numpy as np
+    from llvmlite import ir
+    from numba import njit, types
+    from numba.core import cgutils
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def _clmul(typingctx, a, b):
+        """The 128-bit carry-less product of two uint64 as (low, high) uint64: ``llvm.x86.pclmulqdq`` (imm 0x00)."""
+        sig = types.UniTuple(types.uint64, 2)(types.uint64, types.uint64)
+
+        def codegen(context, builder, signature, args):
+            i64, i32 = ir.IntType(64), ir.IntType(32)
+            v2 = ir.VectorType(i64, 2)
+            zero, one = ir.Constant(i32, 0), ir.Constant(i32, 1)
+            va = builder.insert_element(ir.Constant(v2, None), args[0], zero)
+            vb = builder.insert_element(ir.Constant(v2, None), args[1], zero)
+            fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(v2, [v2, v2, ir.IntType(8)]),
+                                                "llvm.x86.pclmulqdq")
+            r = builder.call(fn, [va, vb, ir.Constant(ir.IntType(8), 0)])
+            return context.make_tuple(builder, signature.return_type,
+                                      [builder.extract_element(r, zero), builder.extract_element(r, one)])
+
+        return sig, codegen
+
+    def _fold_codegen(context, builder, signature, args):
+        i64, i32, i8 = ir.IntType(64), ir.IntType(32), ir.IntType(8)
+        v2 = ir.VectorType(i64, 2)
+        clmul = cgutils.get_or_insert_function(builder.module, ir.FunctionType(v2, [v2, v2, i8]), "llvm.x86.pclmulqdq")
+        lo_lo, hi_hi = ir.Constant(i8, 0x00), ir.Constant(i8, 0x11)
+        k12 = ir.Constant(v2, [ir.Constant(i64, _K1), ir.Constant(i64, _K2)])
+        k34 = ir.Constant(v2, [ir.Constant(i64, _K3), ir.Constant(i64, _K4)])
+        words = context.make_array(signature.args[0])(context, builder, value=args[0])
+        base, m = words.data, builder.lshr(words.nitems, ir.Constant(i64, 1))  # m: 16-byte blocks
+        one, four = ir.Constant(i64, 1), ir.Constant(i64, 4)
+
+        def block(j):  # the j-th 16 bytes, two little-endian words: (low, high) = bits 0..63, 64..127 reflected
+            ptr = builder.bitcast(builder.gep(base, [builder.shl(j, one)]), v2.as_pointer())
+            return builder.load(ptr, align=8, typ=v2)
+
+        def fold(x, k, d):  # x moved on by the fold k (low half times k.lo, high half times k.hi), xor block d
+            return builder.xor(builder.xor(builder.call(clmul, [x, k, lo_lo]), builder.call(clmul, [x, k, hi_hi])), d)
+
+        seed = builder.insert_element(ir.Constant(v2, [ir.Constant(i64, 0)] * 2), args[1], ir.Constant(i32, 0))
+        x0 = [builder.xor(block(ir.Constant(i64, 0)), seed)] + [block(ir.Constant(i64, j)) for j in (1, 2, 3)]
+        entry = builder.block
+        head4, body4, after4 = (builder.append_basic_block(name) for name in ("fold4.head", "fold4.body", "fold4.end"))
+        head1, body1, after1 = (builder.append_basic_block(name) for name in ("fold1.head", "fold1.body", "fold1.end"))
+        builder.branch(head4)
+        builder.position_at_end(head4)  # fold by 4 x 128 bits while 4 blocks are left
+        i = builder.phi(i64)
+        xs = [builder.phi(v2) for _ in range(4)]
+        i.add_incoming(four, entry)
+        for x, x_in in zip(xs, x0):
+            x.add_incoming(x_in, entry)
+        builder.cbranch(builder.icmp_signed("<=", builder.add(i, four), m), body4, after4)
+        builder.position_at_end(body4)
+        nxt = [fold(x, k12, block(builder.add(i, ir.Constant(i64, j)))) for j, x in enumerate(xs)]
+        i.add_incoming(builder.add(i, four), body4)
+        for x, x_new in zip(xs, nxt):
+            x.add_incoming(x_new, body4)
+        builder.branch(head4)
+        builder.position_at_end(after4)  # four into one
+        y0 = fold(fold(fold(xs[0], k34, xs[1]), k34, xs[2]), k34, xs[3])
+        builder.branch(head1)
+        builder.position_at_end(head1)  # fold by 128 bits while a block is left
+        j = builder.phi(i64)
+        y = builder.phi(v2)
+        j.add_incoming(i, after4)
+        y.add_incoming(y0, after4)
+        builder.cbranch(builder.icmp_signed("<", j, m), body1, after1)
+        builder.position_at_end(body1)
+        y_new = fold(y, k34, block(j))
+        j.add_incoming(builder.add(j, one), body1)
+        y.add_incoming(y_new, body1)
+        builder.branch(head1)
+        builder.position_at_end(after1)
+        return context.make_tuple(builder, signature.return_type, [builder.extract_element(y, ir.Constant(i32, 0)),
+                                                                   builder.extract_element(y, ir.Constant(i32, 1))])
+
+    @intrinsic
+    def _fold_words(typingctx, words, crc):
+        """The 128-bit remainder (low, high uint64) of the blocks ``words`` (uint64[::1], 2 m words, m >= 4), the
+        register ``crc`` xor-ed into the first: fold by 4 x 128 bits, four into one, fold by 128 bits.
+
+        One LLVM loop of ``<2 x i64>`` values (the remainders stay in vector registers, which numba's uint64
+        scalars could not keep: each product's halves went through general registers).
+        """
+        if not (isinstance(words, types.Array) and words.dtype == types.uint64 and words.ndim == 1
+                and words.layout == "C"):
+            return None
+        return types.UniTuple(types.uint64, 2)(words, types.uint64), _fold_codegen
+
+    @njit(cache=True, nogil=True)
+    def _crc32_words(w, crc):
+        """The CRC register after the 64-bit little-endian words ``w`` (an even count >= 8), from register ``crc``.
+
+        Args:
+            w: (2 m,) uint64, m >= 4 blocks of 16 bytes, C-contiguous.
+            crc: the register before ``w`` (zlib's value, complemented), uint64 < 2^32.
+
+        Returns:
+            The register after ``w`` (complement it for zlib's value), uint64 < 2^32.
+        """
+        m32, k4 = np.uint64(_MASK32), np.uint64(_K4)
+        xl, xh = _fold_words(w, crc)
+        # 128 -> 96 bits: the low half times x^(64-1+32) ... (R4), xor the high half (shifted down 64 bits)
+        a_lo, a_hi = _clmul(xl, k4)
+        yl, yh = a_lo ^ xh, a_hi  # yh < 2^32
+        # 96 -> 64 bits: the low 32 bits times R5, xor the rest (shifted down 32 bits)
+        b_lo, _ = _clmul(yl & m32, np.uint64(_K5))
+        z = ((yl >> np.uint64(32)) | (yh << np.uint64(32))) ^ b_lo
+        # Barrett: quotient q = (z_low32 * mu)_low32, remainder = z ^ q * P; the CRC is in bits 32..63
+        t, _ = _clmul(z & m32, np.uint64(_MU_BARRETT))
+        t, _ = _clmul(t & m32, np.uint64(_P_BARRETT))
+        return ((z ^ t) >> np.uint64(32)) & m32
+
+
+def crc32(data, value: int = 0) -> int:
+    """``zlib.crc32(data, value)``, 5-10x faster on large inputs where the CPU has PCLMULQDQ.
+
+    The bytes up to the first 8-byte boundary and the last that do not fill a 16-byte block go to zlib.crc32
+    (seeded with the running value); the 16-byte blocks between to the folding kernel (see the comment above).
+    Without pclmul (aarch64, old x86), with NUMBA_DISABLE_JIT=1, and below :data:`SMALL_BYTES`: zlib.crc32.
+
+    Args:
+        data: a bytes-like object (bytes, memoryview, a C-contiguous numpy array's buffer), any length/alignment.
+        value: the running CRC-32 (of the bytes before ``data``), as zlib.crc32 takes it.
+
+    Returns:
+        The CRC-32 of the bytes before and ``data``, an int in [0, 2^32).
+    """
+    if not PCLMUL:
+        return zlib.crc32(data, value)
+    view = memoryview(data)
+    if view.nbytes < SMALL_BYTES or not view.c_contiguous:
+        return zlib.crc32(data, value)  # (a non-contiguous buffer: zlib's own error)
+    b = np.frombuffer(view.cast("B") if view.format != "B" or view.ndim != 1 else view, dtype=np.uint8)
+    head = -b.__array_interface__["data"][0] & 7  # to an 8-byte boundary: aligned uint64 loads (.ctypes: ~2 us)
+    n_words = ((b.shape[0] - head) >> 4) << 1
+    end = head + 8 * n_words
+    crc = zlib.crc32(b[:head], value)
+    words = b[head:end].view(np.uint64)
+    words.flags.writeable = False  # (a view of ours; one compiled signature, read-only, for bytes and arrays alike)
+    crc = int(_crc32_words(words, np.uint64(crc ^ _MASK32))) ^ _MASK32
+    return zlib.crc32(b[end:], crc)

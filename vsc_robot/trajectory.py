@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from vsc_robot.checksum import CrcWriter, crc32_combine
+from vsc_robot.checksum import CrcWriter, crc32, crc32_combine
 
 #: Version of the ``.npz`` layout written by :meth:`Trajectory.save` (files without one are version 1).
 FORMAT = 2
@@ -307,7 +307,7 @@ def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> dict:
             a = a if a.flags.c_contiguous else np.ascontiguousarray(a)  # (not for 0-d: it would make them 1-d)
             header = _npy_header(a)
             data = memoryview(a.reshape(-1)).cast("B") if a.ndim and a.dtype.kind in "fiub" else a.tobytes()
-            crc_data = zlib.crc32(data)
+            crc_data = crc32(data)  # zlib.crc32's value, by carry-less multiplication where the CPU has it
             size = len(header) + len(data)
             crc = crc32_combine(zlib.crc32(header), crc_data, len(data))
             fname = f"{name}.npy".encode()
