@@ -5,7 +5,9 @@ range), then writes each run's directory (vsc_robot.run.write_run): metrics, tra
 (size and checksum of every file, checked when a run is read back: trajectory.npz's CRC-32 as its writer
 computed it, the small files' SHA-256) and the atomic publication. Prints the
 loop time per run (batch wall time / 8) and each part of the per-run overhead, best of --repeats, and
-their sum as a fraction of the loop (target <= 10 %). Without a recording (a sweep's default).
+their sum as a fraction of the loop (target <= 10 %). Without a recording (a sweep's default). Then the CRC-32
+of the run's own trajectory arrays (the bytes write_npz checks): zlib.crc32 against vsc_robot.checksum.crc32
+(PCLMULQDQ folding where the CPU has it), best of --repeats each, interleaved in this process, as a ratio.
 
     python scripts/bench_overhead.py [--duration 5] [--repeats 5] [--batch 8]
 """
@@ -20,6 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
+import zlib
+
+from vsc_robot import checksum
 from vsc_robot import metrics as metrics_mod
 from vsc_robot import outputs, scenario
 from vsc_robot.build import build, build_batch
@@ -30,6 +35,19 @@ def _timed(fn) -> float:
     t0 = time.perf_counter()
     fn()
     return time.perf_counter() - t0
+
+
+def _crc_times(arrays: list[np.ndarray], repeats: int) -> tuple[float, float, int]:
+    """Best-of-``repeats`` seconds of zlib.crc32 and checksum.crc32 over ``arrays``' bytes (interleaved), and the bytes."""
+    views = [memoryview(np.ascontiguousarray(a).reshape(-1)).cast("B") for a in arrays if np.ndim(a)]
+    for v in views:  # the same value, and the kernel compiled or loaded before timing
+        if checksum.crc32(v) != zlib.crc32(v):
+            raise SystemExit("checksum.crc32 differs from zlib.crc32 on the trajectory's bytes")
+    best = {zlib.crc32: np.inf, checksum.crc32: np.inf}
+    for _ in range(max(repeats, 5)):
+        for fn in best:
+            best[fn] = min(best[fn], _timed(lambda: [fn(v) for v in views]))
+    return best[zlib.crc32], best[checksum.crc32], sum(v.nbytes for v in views)
 
 
 def main() -> None:
@@ -71,6 +89,8 @@ def main() -> None:
             for key, value in {"loop": loop, **parts}.items():
                 best[key] = min(best.get(key, np.inf), value)
         size = (tmp / "t0.npz").stat().st_size
+        with np.load(tmp / "t0.npz") as z:
+            t_zlib, t_fast, n_crc = _crc_times([z[k] for k in z.files], args.repeats)
     loop = best.pop("loop")
     total = best["write_run (all of it)"]
     sha = best.pop("(manifest re-reading the file: SHA-256)")
@@ -83,6 +103,10 @@ def main() -> None:
           "the write time; the memory-for-speed trade)")
     print(f"(the manifest re-reading trajectory.npz for its SHA-256, as before the writer kept its CRC-32: "
           f"{sha * 1e3:.1f} ms = {sha / loop:.1%} of the loop)")
+    print(f"CRC-32 of the trajectory's arrays ({n_crc / 1e6:.1f} MB): zlib.crc32 {t_zlib * 1e3:.2f} ms "
+          f"({n_crc / t_zlib / 1e9:.1f} GB/s), checksum.crc32 {t_fast * 1e3:.2f} ms ({n_crc / t_fast / 1e9:.1f} GB/s): "
+          f"{t_zlib / t_fast:.1f}x ({'PCLMULQDQ folding' if checksum.PCLMUL else 'zlib.crc32: no pclmul or JIT off'}; "
+          f"zlib {zlib.ZLIB_RUNTIME_VERSION})")
     print(f"(load average {os.getloadavg()[0]:.1f}, at the start {load0:.1f})")
 
 
