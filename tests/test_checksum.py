@@ -12,7 +12,9 @@ import pytest
 
 from vsc_robot import checksum
 
-LENGTHS = [0, 1, 15, 16, 17, 63, 64, 65, 127, 128, 129, 4095, 4096, 4097, 65536 + 7, (1 << 20) + 3]
+SMALL = checksum.SMALL_BYTES  # (from here on the kernel; below, zlib.crc32)
+LENGTHS = [0, 1, 15, 16, 17, 63, 64, 65, 127, 128, 129, 4095, 4096, 4097, SMALL - 1, SMALL, SMALL + 1, SMALL + 15,
+           SMALL + 255, 65536 + 7, (1 << 20) + 3]
 
 
 def _random_bytes(n: int, seed: int) -> bytes:
@@ -28,7 +30,7 @@ def test_crc32_is_zlib_crc32_on_every_length(n):
             assert checksum.crc32(data, value) == zlib.crc32(data, value), (n, seed, value)
 
 
-@pytest.mark.parametrize("n", [4096 + 64, 65536 + 7, (1 << 20) + 3])
+@pytest.mark.parametrize("n", [SMALL + 64, 65536 + 7, (1 << 20) + 3])
 def test_crc32_on_unaligned_slices_and_array_buffers(n):
     raw = _random_bytes(n + 16, 7)
     for offset in range(1, 16):
@@ -47,7 +49,7 @@ def test_crc32_runs_on_from_a_running_value():
     assert checksum.crc32_combine(checksum.crc32(a), checksum.crc32(b), len(b)) == zlib.crc32(a + b)
 
 
-@pytest.mark.parametrize("n", [0, 17, 4097, 65536 + 7])
+@pytest.mark.parametrize("n", [0, 17, 4097, SMALL + 1, 65536 + 7])
 def test_fallback_is_zlib_crc32(n):
     data = _random_bytes(n, 2)
     assert checksum.crc32_fallback(data, 99) == zlib.crc32(data, 99) == checksum.crc32(data, 99)
@@ -62,22 +64,39 @@ def test_non_contiguous_buffer_is_refused_as_zlib_refuses_it():
 
 
 def test_pclmul_decision_is_made_without_compiling():
-    """aarch64 / no pclmul / NUMBA_DISABLE_JIT=1 -> zlib.crc32; decided from the platform alone."""
-    assert not checksum.pclmul_usable("aarch64", {"pclmul": True}, False)
-    assert not checksum.pclmul_usable("arm64", {}, False)
-    assert not checksum.pclmul_usable("x86_64", {"pclmul": False}, False)
-    assert not checksum.pclmul_usable("x86_64", None, False)
-    assert not checksum.pclmul_usable("x86_64", {"pclmul": True}, True)
-    assert checksum.pclmul_usable("x86_64", {"pclmul": True, "sse2": True}, False)
-    assert checksum.pclmul_usable("AMD64", {"pclmul": True}, False)
+    """aarch64 / no pclmul / NUMBA_DISABLE_JIT=1 / numba told another CPU -> zlib.crc32; from the platform alone."""
+    assert checksum.pclmul_lanes("aarch64", {"pclmul": True}, False) == 0
+    assert checksum.pclmul_lanes("arm64", {}, False) == 0
+    assert checksum.pclmul_lanes("x86_64", {"pclmul": False, "vpclmulqdq": True, "avx512f": True}, False) == 0
+    assert checksum.pclmul_lanes("x86_64", None, False) == 0
+    assert checksum.pclmul_lanes("x86_64", {"pclmul": True}, True) == 0
+    assert checksum.pclmul_lanes("x86_64", {"pclmul": True}, False, cpu_overridden=True) == 0
+    assert checksum.pclmul_lanes("x86_64", {"pclmul": True, "sse2": True}, False) == 1
+    assert checksum.pclmul_lanes("AMD64", {"pclmul": True, "vpclmulqdq": True, "avx2": True}, False) == 2
+    assert checksum.pclmul_lanes("x86_64", {"pclmul": True, "vpclmulqdq": True, "avx2": True, "avx512f": True},
+                                 False) == 4
 
 
-@pytest.mark.skipif(not checksum.PCLMUL, reason="no PCLMULQDQ on this CPU (or NUMBA_DISABLE_JIT=1): zlib.crc32")
-def test_folding_kernel_directly():
-    """The kernel on whole 16-byte blocks from a seeded register, against zlib's register (the complement)."""
-    for n_blocks in (4, 5, 7, 8, 9, 4099):
+def test_fold_constants_are_linux_crc32_pclmul_constants():
+    """The constants computed from the polynomial (zlib's x^n mod P) are the published ones (crc32-pclmul_asm.S)."""
+    assert checksum.fold_constants(4 * 128) == (checksum._K1, checksum._K2) == (0x154442BD4, 0x1C6E41596)
+    assert checksum.fold_constants(128) == (checksum._K3, checksum._K4) == (0x1751997D0, 0x0CCAA009E)
+    assert checksum._x8nmodp(8) << 1 == checksum._K5 == 0x163CD6124
+
+
+def _host_lanes():
+    return [lanes for lanes in (1, 2, 4) if 0 < lanes <= checksum.LANES]
+
+
+@pytest.mark.parametrize("lanes", [1, 2, 4])
+def test_folding_kernels_directly(lanes):
+    """Each width's kernel (the CPU's widest is what crc32 uses; the narrower ones where another CPU stops) on
+    whole 16-byte blocks from a seeded register, against zlib's register (the complement)."""
+    if lanes not in _host_lanes():
+        pytest.skip(f"this CPU (or numba's setting) gives {checksum.LANES} lanes")
+    for n_blocks in (4 * lanes, 4 * lanes + 1, 8 * lanes - 1, 8 * lanes, 8 * lanes + 3, 4099):
         data = _random_bytes(16 * n_blocks, n_blocks)
         words = np.frombuffer(data, dtype=np.uint64)  # (read-only: the signature crc32 compiles)
         for value in (0, 0x12345678):
-            reg = int(checksum._crc32_words(words, np.uint64(value ^ 0xFFFFFFFF)))
-            assert reg ^ 0xFFFFFFFF == zlib.crc32(data, value), (n_blocks, value)
+            reg = int(checksum._KERNELS[lanes](words, np.uint64(value ^ 0xFFFFFFFF)))
+            assert reg ^ 0xFFFFFFFF == zlib.crc32(data, value), (lanes, n_blocks, value)

@@ -8,6 +8,10 @@ headers) are hashed, the large ones (an array whose CRC the zip member needed an
 :func:`crc32_combine` (zlib's crc32_combine: ``crc32(a + b)`` from ``crc32(a)``, ``crc32(b)`` and
 ``len(b)``, a multiplication by x^(8 len b) modulo the CRC polynomial; microseconds, whatever ``len(b)``).
 
+:func:`crc32` is ``zlib.crc32`` (the same value for every input), computed by carry-less multiplication
+(PCLMULQDQ folding, compiled by numba) where the CPU has it: zlib 1.2.13's table loop runs at ~4 GB/s here,
+~3 ms of a run's 12.4 MB, a third of the per-run overhead; the folding kernel at ~12 GB/s (xmm) to ~50 GB/s (zmm).
+
 A CRC-32 detects every error burst up to 32 bits and any other damage but with odds of 2^-32: a check
 against accidental damage (a truncated or corrupted file), not against someone forging a file -- the manifest
 it goes into is not signed either.
@@ -90,48 +94,70 @@ class CrcWriter:
 #
 # The CRC of a message M(x) is M(x) x^32 mod P(x) (bits reflected: bit 0 of a byte is the highest power). A
 # 128-bit block B followed by k more bits contributes B(x) x^k mod P, and a block splits into its 64-bit halves,
-# so a running 128-bit remainder R = (lo, hi) moves k bits on as clmul(lo, x^(k+64) mod P) ^ clmul(hi, x^k mod P):
-# two 64 x 33-bit carry-less products, a 96-bit result that is xor-ed into the block k bits on ("folding"). Four
-# remainders fold 512 bits at a time (independent chains: the multiplier's latency is hidden), are folded into
-# one, which folds 128 bits at a time, and the last 128 bits are reduced to 32 by two more folds and a Barrett
-# reduction (quotient by clmul with floor(x^64 / P), product by P). Intel, "Fast CRC Computation for Generic
-# Polynomials Using PCLMULQDQ Instruction" (2009); the constants are Linux's crc32-pclmul_asm.S (zlib-ng's
-# crc32_fold_pclmulqdq has the same), the powers x^k mod P for the reflected polynomial, shifted by one bit
-# (a reflected product has its result one bit off).
+# so a running 128-bit remainder R = (lo, hi) moves d bits on as clmul(lo, x^(d+32) mod P) ^ clmul(hi, x^(d-32)
+# mod P) (in the reflected order, with the 32 bits of the CRC's x^32 shift): two 64 x 33-bit carry-less products,
+# a 96-bit result that is xor-ed into the block d bits on ("folding"). Four remainders fold 4 x 128 bits at a
+# time (independent chains: the multiplier's latency is hidden), are folded into one, which folds 128 bits at a
+# time, and the last 128 bits are reduced to 32 by two more folds and a Barrett reduction (quotient by clmul
+# with floor(x^64 / P), product by P). Intel, "Fast CRC Computation for Generic Polynomials Using PCLMULQDQ
+# Instruction" (2009); the constants are Linux's crc32-pclmul_asm.S (zlib-ng's crc32_fold_pclmulqdq has the
+# same), recomputed by :func:`fold_constants` (the tests compare). Where the CPU has VPCLMULQDQ (AVX2: ymm,
+# AVX-512: zmm), each of the four remainders is a vector of 2 or 4 blocks, folded 4 x 256 or 4 x 512 bits at a
+# time with that distance's constants (zlib-ng's crc32_vpclmulqdq does the same): 2 or 4 products an instruction.
 
-#: Fold by 4 x 128 bits: x^(4*128+64-1) and x^(4*128-1) mod P, reflected (Linux: R1, R2).
+#: Fold by 4 x 128 bits: x^(512+32), x^(512-32) mod P, reflected, shifted up a bit (Linux: R1, R2).
 _K1, _K2 = 0x154442BD4, 0x1C6E41596
-#: Fold by 128 bits: x^(128+64-1) and x^(128-1) mod P, reflected (R3, R4).
+#: Fold by 128 bits: x^(128+32), x^(128-32) mod P (R3, R4).
 _K3, _K4 = 0x1751997D0, 0x0CCAA009E
-#: 64 -> 32 bits: x^(64-1) mod P, reflected (R5).
+#: 96 -> 64 bits: x^64 mod P (R5).
 _K5 = 0x163CD6124
 #: Barrett reduction: P itself and mu = floor(x^64 / P), reflected (Linux: P', u').
 _P_BARRETT, _MU_BARRETT = 0x1DB710641, 0x1F7011641
 
 _MASK32 = 0xFFFFFFFF
-#: Inputs below this many bytes go to zlib.crc32: the fold's setup and numba's dispatch cost a few microseconds,
-#: zlib's table loop does 4 KB in ~2 us.
-SMALL_BYTES = 4096
+#: Inputs below this many bytes go to zlib.crc32: the wrapper's views and numba's dispatch cost ~5 us, zlib's
+#: table loop (~4 GB/s) does 16 KB in ~5 us (measured: zlib 2.3 / 6.4 / 8.4 us, the kernel 4.7 / 5.9 / 5.1 us at
+#: 8 / 16 / 32 KB on zmm).
+SMALL_BYTES = 16384
 
 
-def pclmul_usable(machine: str, cpu_features: dict | None, jit_disabled: bool) -> bool:
-    """Whether the PCLMULQDQ kernel may be compiled here: an x86-64 CPU with pclmul, and numba's JIT on.
+def fold_constants(distance_bits: int) -> tuple[int, int]:
+    """The fold constants for moving a 128-bit remainder ``distance_bits`` on: x^(d+32) and x^(d-32) mod P.
 
-    Pure (the caller passes what it found), so that the decision is made, and tested, without compiling anything:
-    an aarch64 install must never reach the x86 intrinsic.
+    In zlib's reflected bit order (x^0 is bit 31), shifted up one bit (a reflected carry-less product comes out
+    one bit low); ``d`` a multiple of 8. fold_constants(512) and (128) are Linux's R1, R2 and R3, R4.
+    """
+    return _x8nmodp((distance_bits + 32) // 8) << 1, _x8nmodp((distance_bits - 32) // 8) << 1
+
+
+def pclmul_lanes(machine: str, cpu_features: dict | None, jit_disabled: bool, cpu_overridden: bool = False) -> int:
+    """How many 128-bit blocks the folding kernel multiplies per instruction here; 0: no kernel, zlib.crc32.
+
+    4: VPCLMULQDQ on zmm (avx512f), 2: on ymm (avx2), 1: PCLMULQDQ on xmm; 0 where the CPU is not x86-64 or
+    lacks pclmul, or numba would not compile for this CPU (NUMBA_DISABLE_JIT=1: the njit functions would run as
+    Python; NUMBA_CPU_NAME / NUMBA_CPU_FEATURES set: code for another CPU, which need not have pclmul). Pure
+    (the caller passes what it found), so that the decision is made, and tested, without compiling anything:
+    an aarch64 install never reaches the x86 intrinsic.
 
     Args:
         machine: ``platform.machine()``.
         cpu_features: ``llvmlite.binding.get_host_cpu_features()`` as a dict (feature name -> bool), or None if
             it could not be read.
-        jit_disabled: ``numba.config.DISABLE_JIT`` (NUMBA_DISABLE_JIT=1: the njit functions would run as Python).
+        jit_disabled: ``numba.config.DISABLE_JIT``.
+        cpu_overridden: ``numba.config.CPU_NAME`` or ``numba.config.CPU_FEATURES`` is set.
     """
-    if jit_disabled or machine.lower() not in ("x86_64", "amd64") or not cpu_features:
-        return False
-    return bool(cpu_features.get("pclmul")) and bool(cpu_features.get("sse2", True))
+    if jit_disabled or cpu_overridden or machine.lower() not in ("x86_64", "amd64") or not cpu_features:
+        return 0
+    if not cpu_features.get("pclmul") or not cpu_features.get("sse2", True):
+        return 0
+    if cpu_features.get("vpclmulqdq") and cpu_features.get("avx512f"):
+        return 4
+    if cpu_features.get("vpclmulqdq") and cpu_features.get("avx2"):
+        return 2
+    return 1
 
 
-def _host_pclmul_usable() -> bool:
+def _host_pclmul_lanes() -> int:
     import platform
 
     try:
@@ -140,13 +166,15 @@ def _host_pclmul_usable() -> bool:
 
         features = dict(llvm.get_host_cpu_features())
         disabled = bool(numba.config.DISABLE_JIT)
+        overridden = bool(numba.config.CPU_NAME or numba.config.CPU_FEATURES)
     except Exception:  # no numba, or llvmlite cannot read the host's features: zlib.crc32
-        return False
-    return pclmul_usable(platform.machine(), features, disabled)
+        return 0
+    return pclmul_lanes(platform.machine(), features, disabled, overridden)
 
 
-#: Decided at import, before anything compiles (the kernel below compiles on its first call only).
-PCLMUL = _host_pclmul_usable()
+#: Decided at import, before anything compiles (the kernels below compile on their first call only).
+LANES = _host_pclmul_lanes()
+PCLMUL = LANES > 0
 
 
 def crc32_fallback(data, value: int = 0) -> int:
@@ -180,91 +208,104 @@ if PCLMUL:
 
         return sig, codegen
 
-    def _fold_codegen(context, builder, signature, args):
-        i64, i32, i8 = ir.IntType(64), ir.IntType(32), ir.IntType(8)
-        v2 = ir.VectorType(i64, 2)
-        clmul = cgutils.get_or_insert_function(builder.module, ir.FunctionType(v2, [v2, v2, i8]), "llvm.x86.pclmulqdq")
-        lo_lo, hi_hi = ir.Constant(i8, 0x00), ir.Constant(i8, 0x11)
-        k12 = ir.Constant(v2, [ir.Constant(i64, _K1), ir.Constant(i64, _K2)])
-        k34 = ir.Constant(v2, [ir.Constant(i64, _K3), ir.Constant(i64, _K4)])
-        words = context.make_array(signature.args[0])(context, builder, value=args[0])
-        base, m = words.data, builder.lshr(words.nitems, ir.Constant(i64, 1))  # m: 16-byte blocks
-        one, four = ir.Constant(i64, 1), ir.Constant(i64, 4)
+    def _fold_codegen(lanes: int):
+        """The codegen of :func:`_fold_words` on vectors of ``lanes`` 128-bit blocks (1: pclmulqdq on xmm; 2, 4: the
+        VPCLMULQDQ forms on ymm, zmm; ``lanes`` products per instruction)."""
+        intrinsic_name = {1: "llvm.x86.pclmulqdq", 2: "llvm.x86.pclmulqdq.256", 4: "llvm.x86.pclmulqdq.512"}[lanes]
+        k_far = fold_constants(4 * lanes * 128)  # the four accumulators' fold: 4 vectors of `lanes` blocks
 
-        def block(j):  # the j-th 16 bytes, two little-endian words: (low, high) = bits 0..63, 64..127 reflected
-            ptr = builder.bitcast(builder.gep(base, [builder.shl(j, one)]), v2.as_pointer())
-            return builder.load(ptr, align=8, typ=v2)
+        def codegen(context, builder, signature, args):
+            i64, i32, i8 = ir.IntType(64), ir.IntType(32), ir.IntType(8)
+            v2, vw = ir.VectorType(i64, 2), ir.VectorType(i64, 2 * lanes)
+            clmul1 = cgutils.get_or_insert_function(builder.module, ir.FunctionType(v2, [v2, v2, i8]),
+                                                    "llvm.x86.pclmulqdq")
+            clmulw = cgutils.get_or_insert_function(builder.module, ir.FunctionType(vw, [vw, vw, i8]), intrinsic_name)
+            lo_lo, hi_hi = ir.Constant(i8, 0x00), ir.Constant(i8, 0x11)
+            kw = ir.Constant(vw, [ir.Constant(i64, k) for k in k_far] * lanes)
+            k34 = ir.Constant(v2, [ir.Constant(i64, _K3), ir.Constant(i64, _K4)])
+            words = context.make_array(signature.args[0])(context, builder, value=args[0])
+            base, m = words.data, builder.lshr(words.nitems, ir.Constant(i64, 1))  # m: 16-byte blocks
+            one, step = ir.Constant(i64, 1), ir.Constant(i64, 4 * lanes)
 
-        def fold(x, k, d):  # x moved on by the fold k (low half times k.lo, high half times k.hi), xor block d
-            return builder.xor(builder.xor(builder.call(clmul, [x, k, lo_lo]), builder.call(clmul, [x, k, hi_hi])), d)
+            def load(j, vty):  # from the j-th 16-byte block on; a block is two little-endian words (low, high)
+                ptr = builder.bitcast(builder.gep(base, [builder.shl(j, one)]), vty.as_pointer())
+                return builder.load(ptr, align=8, typ=vty)
 
-        seed = builder.insert_element(ir.Constant(v2, [ir.Constant(i64, 0)] * 2), args[1], ir.Constant(i32, 0))
-        x0 = [builder.xor(block(ir.Constant(i64, 0)), seed)] + [block(ir.Constant(i64, j)) for j in (1, 2, 3)]
-        entry = builder.block
-        head4, body4, after4 = (builder.append_basic_block(name) for name in ("fold4.head", "fold4.body", "fold4.end"))
-        head1, body1, after1 = (builder.append_basic_block(name) for name in ("fold1.head", "fold1.body", "fold1.end"))
-        builder.branch(head4)
-        builder.position_at_end(head4)  # fold by 4 x 128 bits while 4 blocks are left
-        i = builder.phi(i64)
-        xs = [builder.phi(v2) for _ in range(4)]
-        i.add_incoming(four, entry)
-        for x, x_in in zip(xs, x0):
-            x.add_incoming(x_in, entry)
-        builder.cbranch(builder.icmp_signed("<=", builder.add(i, four), m), body4, after4)
-        builder.position_at_end(body4)
-        nxt = [fold(x, k12, block(builder.add(i, ir.Constant(i64, j)))) for j, x in enumerate(xs)]
-        i.add_incoming(builder.add(i, four), body4)
-        for x, x_new in zip(xs, nxt):
-            x.add_incoming(x_new, body4)
-        builder.branch(head4)
-        builder.position_at_end(after4)  # four into one
-        y0 = fold(fold(fold(xs[0], k34, xs[1]), k34, xs[2]), k34, xs[3])
-        builder.branch(head1)
-        builder.position_at_end(head1)  # fold by 128 bits while a block is left
-        j = builder.phi(i64)
-        y = builder.phi(v2)
-        j.add_incoming(i, after4)
-        y.add_incoming(y0, after4)
-        builder.cbranch(builder.icmp_signed("<", j, m), body1, after1)
-        builder.position_at_end(body1)
-        y_new = fold(y, k34, block(j))
-        j.add_incoming(builder.add(j, one), body1)
-        y.add_incoming(y_new, body1)
-        builder.branch(head1)
-        builder.position_at_end(after1)
-        return context.make_tuple(builder, signature.return_type, [builder.extract_element(y, ir.Constant(i32, 0)),
-                                                                   builder.extract_element(y, ir.Constant(i32, 1))])
+            def fold(fn, x, k, d):  # x moved on by the fold k (low halves times k.lo, high halves times k.hi), xor d
+                return builder.xor(builder.xor(builder.call(fn, [x, k, lo_lo]), builder.call(fn, [x, k, hi_hi])), d)
 
-    @intrinsic
-    def _fold_words(typingctx, words, crc):
-        """The 128-bit remainder (low, high uint64) of the blocks ``words`` (uint64[::1], 2 m words, m >= 4), the
-        register ``crc`` xor-ed into the first: fold by 4 x 128 bits, four into one, fold by 128 bits.
+            seed = builder.insert_element(ir.Constant(vw, [ir.Constant(i64, 0)] * 2 * lanes), args[1],
+                                          ir.Constant(i32, 0))
+            x0 = [load(ir.Constant(i64, a * lanes), vw) for a in range(4)]
+            x0[0] = builder.xor(x0[0], seed)
+            entry = builder.block
+            head4, body4, after4, head1, body1, after1 = (builder.append_basic_block(name) for name in (
+                "fold4.head", "fold4.body", "fold4.end", "fold1.head", "fold1.body", "fold1.end"))
+            builder.branch(head4)
+            builder.position_at_end(head4)  # fold by 4 x lanes x 128 bits while 4 vectors are left
+            i = builder.phi(i64)
+            xs = [builder.phi(vw) for _ in range(4)]
+            i.add_incoming(step, entry)
+            for x, x_in in zip(xs, x0):
+                x.add_incoming(x_in, entry)
+            builder.cbranch(builder.icmp_signed("<=", builder.add(i, step), m), body4, after4)
+            builder.position_at_end(body4)
+            nxt = [fold(clmulw, x, kw, load(builder.add(i, ir.Constant(i64, a * lanes)), vw)) for a, x in enumerate(xs)]
+            i.add_incoming(builder.add(i, step), body4)
+            for x, x_new in zip(xs, nxt):
+                x.add_incoming(x_new, body4)
+            builder.branch(head4)
+            builder.position_at_end(after4)  # the 4 lanes blocks, in their order in the message, into one
+            blocks = [x if lanes == 1 else builder.shuffle_vector(x, x, ir.Constant(ir.VectorType(i32, 2), [2 * b, 2 * b + 1]))
+                      for x in xs for b in range(lanes)]
+            y0 = blocks[0]
+            for b in blocks[1:]:
+                y0 = fold(clmul1, y0, k34, b)
+            builder.branch(head1)
+            builder.position_at_end(head1)  # fold by 128 bits while a block is left
+            j = builder.phi(i64)
+            y = builder.phi(v2)
+            j.add_incoming(i, after4)
+            y.add_incoming(y0, after4)
+            builder.cbranch(builder.icmp_signed("<", j, m), body1, after1)
+            builder.position_at_end(body1)
+            y_new = fold(clmul1, y, k34, load(j, v2))
+            j.add_incoming(builder.add(j, one), body1)
+            y.add_incoming(y_new, body1)
+            builder.branch(head1)
+            builder.position_at_end(after1)
+            return context.make_tuple(builder, signature.return_type, [builder.extract_element(y, ir.Constant(i32, 0)),
+                                                                       builder.extract_element(y, ir.Constant(i32, 1))])
 
-        One LLVM loop of ``<2 x i64>`` values (the remainders stay in vector registers, which numba's uint64
-        scalars could not keep: each product's halves went through general registers).
-        """
-        if not (isinstance(words, types.Array) and words.dtype == types.uint64 and words.ndim == 1
-                and words.layout == "C"):
-            return None
-        return types.UniTuple(types.uint64, 2)(words, types.uint64), _fold_codegen
+        return codegen
 
-    @njit(cache=True, nogil=True)
-    def _crc32_words(w, crc):
-        """The CRC register after the 64-bit little-endian words ``w`` (an even count >= 8), from register ``crc``.
+    def _fold_typer(lanes: int):
+        def typer(typingctx, words, crc):
+            if not (isinstance(words, types.Array) and words.dtype == types.uint64 and words.ndim == 1
+                    and words.layout == "C"):
+                return None
+            return types.UniTuple(types.uint64, 2)(words, types.uint64), _fold_codegen(lanes)
 
-        Args:
-            w: (2 m,) uint64, m >= 4 blocks of 16 bytes, C-contiguous.
-            crc: the register before ``w`` (zlib's value, complemented), uint64 < 2^32.
+        typer.__name__ = f"_fold_words_x{lanes}"
+        return typer
 
-        Returns:
-            The register after ``w`` (complement it for zlib's value), uint64 < 2^32.
-        """
+    # _fold_words_x<lanes>(words, crc): the 128-bit remainder (low, high uint64) of the blocks ``words``
+    # (uint64[::1], 2 m words, m >= 4 lanes), the register ``crc`` xor-ed into the first: fold by 4 vectors of
+    # ``lanes`` blocks, those 4 lanes blocks into one, fold by 128 bits. One LLVM loop of <2 lanes x i64> values:
+    # the remainders stay in vector registers (numba's uint64 scalars could not keep them there: each product's
+    # halves went through general registers, 3x slower).
+    _fold_words_x1 = intrinsic(_fold_typer(1))
+    _fold_words_x2 = intrinsic(_fold_typer(2))
+    _fold_words_x4 = intrinsic(_fold_typer(4))
+
+    @njit(cache=True, nogil=True, inline="always")
+    def _reduce128(xl, xh):
+        """The CRC register from the 128-bit remainder (xl, xh): two folds to 64 bits, then Barrett to 32."""
         m32, k4 = np.uint64(_MASK32), np.uint64(_K4)
-        xl, xh = _fold_words(w, crc)
-        # 128 -> 96 bits: the low half times x^(64-1+32) ... (R4), xor the high half (shifted down 64 bits)
+        # 128 -> 96 bits: the low half times x^96 mod P (K4), xor the high half (shifted down 64 bits)
         a_lo, a_hi = _clmul(xl, k4)
         yl, yh = a_lo ^ xh, a_hi  # yh < 2^32
-        # 96 -> 64 bits: the low 32 bits times R5, xor the rest (shifted down 32 bits)
+        # 96 -> 64 bits: the low 32 bits times x^64 mod P (K5), xor the rest (shifted down 32 bits)
         b_lo, _ = _clmul(yl & m32, np.uint64(_K5))
         z = ((yl >> np.uint64(32)) | (yh << np.uint64(32))) ^ b_lo
         # Barrett: quotient q = (z_low32 * mu)_low32, remainder = z ^ q * P; the CRC is in bits 32..63
@@ -272,13 +313,36 @@ if PCLMUL:
         t, _ = _clmul(t & m32, np.uint64(_P_BARRETT))
         return ((z ^ t) >> np.uint64(32)) & m32
 
+    # _crc32_words_x<lanes>(w, crc): the CRC register after the 64-bit little-endian words ``w`` ((2 m,) uint64,
+    # C-contiguous, m >= 4 lanes blocks of 16 bytes) from the register ``crc`` (zlib's value complemented, < 2^32);
+    # complement the result for zlib's value. One function per width (each compiles only if called).
+
+    @njit(cache=True, nogil=True)
+    def _crc32_words_x1(w, crc):
+        xl, xh = _fold_words_x1(w, crc)
+        return _reduce128(xl, xh)
+
+    @njit(cache=True, nogil=True)
+    def _crc32_words_x2(w, crc):
+        xl, xh = _fold_words_x2(w, crc)
+        return _reduce128(xl, xh)
+
+    @njit(cache=True, nogil=True)
+    def _crc32_words_x4(w, crc):
+        xl, xh = _fold_words_x4(w, crc)
+        return _reduce128(xl, xh)
+
+    _KERNELS = {1: _crc32_words_x1, 2: _crc32_words_x2, 4: _crc32_words_x4}
 
 def crc32(data, value: int = 0) -> int:
-    """``zlib.crc32(data, value)``, 5-10x faster on large inputs where the CPU has PCLMULQDQ.
+    """``zlib.crc32(data, value)``, the same value for every input, faster on large inputs where the CPU has
+    PCLMULQDQ (12 MB: ~3x zlib 1.2.13 with 128-bit folding, ~12x with VPCLMULQDQ on zmm; on an AMD EPYC znver4).
 
     The bytes up to the first 8-byte boundary and the last that do not fill a 16-byte block go to zlib.crc32
-    (seeded with the running value); the 16-byte blocks between to the folding kernel (see the comment above).
-    Without pclmul (aarch64, old x86), with NUMBA_DISABLE_JIT=1, and below :data:`SMALL_BYTES`: zlib.crc32.
+    (seeded with the running value); the 16-byte blocks between to the folding kernel (see the comment above)
+    of :data:`LANES` blocks a product. Without pclmul (aarch64, old x86), with NUMBA_DISABLE_JIT=1 or
+    NUMBA_CPU_NAME/NUMBA_CPU_FEATURES set, below :data:`SMALL_BYTES` and for a non-contiguous buffer (zlib's
+    error): zlib.crc32 (:func:`crc32_fallback`).
 
     Args:
         data: a bytes-like object (bytes, memoryview, a C-contiguous numpy array's buffer), any length/alignment.
@@ -299,5 +363,5 @@ def crc32(data, value: int = 0) -> int:
     crc = zlib.crc32(b[:head], value)
     words = b[head:end].view(np.uint64)
     words.flags.writeable = False  # (a view of ours; one compiled signature, read-only, for bytes and arrays alike)
-    crc = int(_crc32_words(words, np.uint64(crc ^ _MASK32))) ^ _MASK32
+    crc = int(_KERNELS[LANES](words, np.uint64(crc ^ _MASK32))) ^ _MASK32
     return zlib.crc32(b[end:], crc)
