@@ -37,8 +37,13 @@ def _timed(fn) -> float:
     return time.perf_counter() - t0
 
 
+_KERNEL_NAMES = {0: "zlib.crc32: no pclmul, or the JIT off", 1: "PCLMULQDQ folding, xmm",
+                 2: "VPCLMULQDQ folding, ymm", 4: "VPCLMULQDQ folding, zmm"}
+
+
 def _crc_times(arrays: list[np.ndarray], repeats: int) -> tuple[float, float, int]:
-    """Best-of-``repeats`` seconds of zlib.crc32 and checksum.crc32 over ``arrays``' bytes (interleaved), and the bytes."""
+    """Best-of-``repeats`` seconds of zlib.crc32 and checksum.crc32 over ``arrays``' bytes (interleaved), and
+    the bytes."""
     views = [memoryview(np.ascontiguousarray(a).reshape(-1)).cast("B") for a in arrays if np.ndim(a)]
     for v in views:  # the same value, and the kernel compiled or loaded before timing
         if checksum.crc32(v) != zlib.crc32(v):
@@ -105,7 +110,7 @@ def main() -> None:
           f"{sha * 1e3:.1f} ms = {sha / loop:.1%} of the loop)")
     print(f"CRC-32 of the trajectory's arrays ({n_crc / 1e6:.1f} MB): zlib.crc32 {t_zlib * 1e3:.2f} ms "
           f"({n_crc / t_zlib / 1e9:.1f} GB/s), checksum.crc32 {t_fast * 1e3:.2f} ms ({n_crc / t_fast / 1e9:.1f} GB/s): "
-          f"{t_zlib / t_fast:.1f}x ({'PCLMULQDQ folding' if checksum.PCLMUL else 'zlib.crc32: no pclmul or JIT off'}; "
+          f"{t_zlib / t_fast:.1f}x ({_KERNEL_NAMES[checksum.LANES]}; "
           f"zlib {zlib.ZLIB_RUNTIME_VERSION})")
     print(f"(load average {os.getloadavg()[0]:.1f}, at the start {load0:.1f})")
 

@@ -96,7 +96,8 @@ def test_folding_kernels_directly(lanes):
         pytest.skip(f"this CPU (or numba's setting) gives {checksum.LANES} lanes")
     for n_blocks in (4 * lanes, 4 * lanes + 1, 8 * lanes - 1, 8 * lanes, 8 * lanes + 3, 4099):
         data = _random_bytes(16 * n_blocks, n_blocks)
-        words = np.frombuffer(data, dtype=np.uint64)  # (read-only: the signature crc32 compiles)
-        for value in (0, 0x12345678):
-            reg = int(checksum._KERNELS[lanes](words, np.uint64(value ^ 0xFFFFFFFF)))
-            assert reg ^ 0xFFFFFFFF == zlib.crc32(data, value), (lanes, n_blocks, value)
+        for offset in (0, 3):  # (a misaligned start: the kernel's vector loads assume no alignment)
+            blocks = np.frombuffer(b"\x5a" * offset + data + b"tail", dtype=np.uint8)[offset:]  # (read-only, as crc32's)
+            for value in (0, 0x12345678):
+                reg = checksum._KERNELS[lanes](blocks, value ^ 0xFFFFFFFF)  # (the 4 bytes after the blocks left out)
+                assert reg ^ 0xFFFFFFFF == zlib.crc32(data, value), (lanes, n_blocks, offset, value)

@@ -115,10 +115,10 @@ _K5 = 0x163CD6124
 _P_BARRETT, _MU_BARRETT = 0x1DB710641, 0x1F7011641
 
 _MASK32 = 0xFFFFFFFF
-#: Inputs below this many bytes go to zlib.crc32: the wrapper's views and numba's dispatch cost ~5 us, zlib's
-#: table loop (~4 GB/s) does 16 KB in ~5 us (measured: zlib 2.3 / 6.4 / 8.4 us, the kernel 4.7 / 5.9 / 5.1 us at
-#: 8 / 16 / 32 KB on zmm).
-SMALL_BYTES = 16384
+#: Inputs below this many bytes go to zlib.crc32: the wrapper's views and numba's dispatch cost ~2 us, what
+#: zlib's table loop (~4 GB/s) needs for 8 KB (measured: zlib 1.2 / 2.4 / 4.5 us, crc32 2.2 / 2.3 / 2.5 us at
+#: 4 / 8 / 16 KB on zmm). At least 256: the kernel reads its 4 vectors of up to 4 blocks before it tests a length.
+SMALL_BYTES = 8192
 
 
 def fold_constants(distance_bits: int) -> tuple[int, int]:
@@ -209,8 +209,8 @@ if PCLMUL:
         return sig, codegen
 
     def _fold_codegen(lanes: int):
-        """The codegen of :func:`_fold_words` on vectors of ``lanes`` 128-bit blocks (1: pclmulqdq on xmm; 2, 4: the
-        VPCLMULQDQ forms on ymm, zmm; ``lanes`` products per instruction)."""
+        """The codegen of ``_fold_words_x<lanes>`` on vectors of ``lanes`` 128-bit blocks (1: pclmulqdq on xmm; 2,
+        4: the VPCLMULQDQ forms on ymm, zmm; ``lanes`` products per instruction)."""
         intrinsic_name = {1: "llvm.x86.pclmulqdq", 2: "llvm.x86.pclmulqdq.256", 4: "llvm.x86.pclmulqdq.512"}[lanes]
         k_far = fold_constants(4 * lanes * 128)  # the four accumulators' fold: 4 vectors of `lanes` blocks
 
@@ -223,13 +223,13 @@ if PCLMUL:
             lo_lo, hi_hi = ir.Constant(i8, 0x00), ir.Constant(i8, 0x11)
             kw = ir.Constant(vw, [ir.Constant(i64, k) for k in k_far] * lanes)
             k34 = ir.Constant(v2, [ir.Constant(i64, _K3), ir.Constant(i64, _K4)])
-            words = context.make_array(signature.args[0])(context, builder, value=args[0])
-            base, m = words.data, builder.lshr(words.nitems, ir.Constant(i64, 1))  # m: 16-byte blocks
+            data = context.make_array(signature.args[0])(context, builder, value=args[0])
+            base, m = data.data, builder.lshr(data.nitems, ir.Constant(i64, 4))  # m: whole 16-byte blocks
             one, step = ir.Constant(i64, 1), ir.Constant(i64, 4 * lanes)
 
             def load(j, vty):  # from the j-th 16-byte block on; a block is two little-endian words (low, high)
-                ptr = builder.bitcast(builder.gep(base, [builder.shl(j, one)]), vty.as_pointer())
-                return builder.load(ptr, align=8, typ=vty)
+                ptr = builder.bitcast(builder.gep(base, [builder.shl(j, ir.Constant(i64, 4))]), vty.as_pointer())
+                return builder.load(ptr, align=1, typ=vty)  # (any alignment: x86 vector loads need none)
 
             def fold(fn, x, k, d):  # x moved on by the fold k (low halves times k.lo, high halves times k.hi), xor d
                 return builder.xor(builder.xor(builder.call(fn, [x, k, lo_lo]), builder.call(fn, [x, k, hi_hi])), d)
@@ -250,14 +250,15 @@ if PCLMUL:
                 x.add_incoming(x_in, entry)
             builder.cbranch(builder.icmp_signed("<=", builder.add(i, step), m), body4, after4)
             builder.position_at_end(body4)
-            nxt = [fold(clmulw, x, kw, load(builder.add(i, ir.Constant(i64, a * lanes)), vw)) for a, x in enumerate(xs)]
+            nxt = [fold(clmulw, x, kw, load(builder.add(i, ir.Constant(i64, a * lanes)), vw))
+                   for a, x in enumerate(xs)]
             i.add_incoming(builder.add(i, step), body4)
             for x, x_new in zip(xs, nxt):
                 x.add_incoming(x_new, body4)
             builder.branch(head4)
             builder.position_at_end(after4)  # the 4 lanes blocks, in their order in the message, into one
-            blocks = [x if lanes == 1 else builder.shuffle_vector(x, x, ir.Constant(ir.VectorType(i32, 2), [2 * b, 2 * b + 1]))
-                      for x in xs for b in range(lanes)]
+            lane = [ir.Constant(ir.VectorType(i32, 2), [2 * b, 2 * b + 1]) for b in range(lanes)]
+            blocks = [x if lanes == 1 else builder.shuffle_vector(x, x, lane[b]) for x in xs for b in range(lanes)]
             y0 = blocks[0]
             for b in blocks[1:]:
                 y0 = fold(clmul1, y0, k34, b)
@@ -280,20 +281,20 @@ if PCLMUL:
         return codegen
 
     def _fold_typer(lanes: int):
-        def typer(typingctx, words, crc):
-            if not (isinstance(words, types.Array) and words.dtype == types.uint64 and words.ndim == 1
-                    and words.layout == "C"):
+        def typer(typingctx, data, crc):
+            if not (isinstance(data, types.Array) and data.dtype == types.uint8 and data.ndim == 1
+                    and data.layout == "C"):
                 return None
-            return types.UniTuple(types.uint64, 2)(words, types.uint64), _fold_codegen(lanes)
+            return types.UniTuple(types.uint64, 2)(data, types.uint64), _fold_codegen(lanes)
 
         typer.__name__ = f"_fold_words_x{lanes}"
         return typer
 
-    # _fold_words_x<lanes>(words, crc): the 128-bit remainder (low, high uint64) of the blocks ``words``
-    # (uint64[::1], 2 m words, m >= 4 lanes), the register ``crc`` xor-ed into the first: fold by 4 vectors of
-    # ``lanes`` blocks, those 4 lanes blocks into one, fold by 128 bits. One LLVM loop of <2 lanes x i64> values:
-    # the remainders stay in vector registers (numba's uint64 scalars could not keep them there: each product's
-    # halves went through general registers, 3x slower).
+    # _fold_words_x<lanes>(data, crc): the 128-bit remainder (low, high uint64) of the whole 16-byte blocks of
+    # ``data`` (uint8[::1], m >= 4 lanes blocks; the bytes after the last block are left out), the register ``crc``
+    # xor-ed into the first: fold by 4 vectors of ``lanes`` blocks, those 4 lanes blocks into one, fold by 128
+    # bits. One LLVM loop of <2 lanes x i64> values: the remainders stay in vector registers (numba's uint64
+    # scalars could not keep them there: each product's halves went through general registers, 3x slower).
     _fold_words_x1 = intrinsic(_fold_typer(1))
     _fold_words_x2 = intrinsic(_fold_typer(2))
     _fold_words_x4 = intrinsic(_fold_typer(4))
@@ -313,36 +314,37 @@ if PCLMUL:
         t, _ = _clmul(t & m32, np.uint64(_P_BARRETT))
         return ((z ^ t) >> np.uint64(32)) & m32
 
-    # _crc32_words_x<lanes>(w, crc): the CRC register after the 64-bit little-endian words ``w`` ((2 m,) uint64,
-    # C-contiguous, m >= 4 lanes blocks of 16 bytes) from the register ``crc`` (zlib's value complemented, < 2^32);
-    # complement the result for zlib's value. One function per width (each compiles only if called).
+    # _crc32_blocks_x<lanes>(data, crc): the CRC register after the whole 16-byte blocks of ``data`` ((n,) uint8,
+    # C-contiguous, any alignment, n >= 64 lanes; the n % 16 bytes after them left out) from the register ``crc``
+    # (an int: zlib's value complemented, < 2^32); complement the result for zlib's value. One function per
+    # width (each compiles only if called).
 
     @njit(cache=True, nogil=True)
-    def _crc32_words_x1(w, crc):
-        xl, xh = _fold_words_x1(w, crc)
+    def _crc32_blocks_x1(data, crc):
+        xl, xh = _fold_words_x1(data, np.uint64(crc))
         return _reduce128(xl, xh)
 
     @njit(cache=True, nogil=True)
-    def _crc32_words_x2(w, crc):
-        xl, xh = _fold_words_x2(w, crc)
+    def _crc32_blocks_x2(data, crc):
+        xl, xh = _fold_words_x2(data, np.uint64(crc))
         return _reduce128(xl, xh)
 
     @njit(cache=True, nogil=True)
-    def _crc32_words_x4(w, crc):
-        xl, xh = _fold_words_x4(w, crc)
+    def _crc32_blocks_x4(data, crc):
+        xl, xh = _fold_words_x4(data, np.uint64(crc))
         return _reduce128(xl, xh)
 
-    _KERNELS = {1: _crc32_words_x1, 2: _crc32_words_x2, 4: _crc32_words_x4}
+    _KERNELS = {1: _crc32_blocks_x1, 2: _crc32_blocks_x2, 4: _crc32_blocks_x4}
+
 
 def crc32(data, value: int = 0) -> int:
     """``zlib.crc32(data, value)``, the same value for every input, faster on large inputs where the CPU has
     PCLMULQDQ (12 MB: ~3x zlib 1.2.13 with 128-bit folding, ~12x with VPCLMULQDQ on zmm; on an AMD EPYC znver4).
 
-    The bytes up to the first 8-byte boundary and the last that do not fill a 16-byte block go to zlib.crc32
-    (seeded with the running value); the 16-byte blocks between to the folding kernel (see the comment above)
-    of :data:`LANES` blocks a product. Without pclmul (aarch64, old x86), with NUMBA_DISABLE_JIT=1 or
-    NUMBA_CPU_NAME/NUMBA_CPU_FEATURES set, below :data:`SMALL_BYTES` and for a non-contiguous buffer (zlib's
-    error): zlib.crc32 (:func:`crc32_fallback`).
+    The whole 16-byte blocks go to the folding kernel (see the comment above; :data:`LANES` blocks a product),
+    the last bytes that do not fill one to zlib.crc32, seeded with the kernel's value. Without pclmul (aarch64,
+    old x86), with NUMBA_DISABLE_JIT=1 or NUMBA_CPU_NAME/NUMBA_CPU_FEATURES set, below :data:`SMALL_BYTES` and
+    for a non-contiguous buffer (zlib's error): zlib.crc32 (:func:`crc32_fallback`).
 
     Args:
         data: a bytes-like object (bytes, memoryview, a C-contiguous numpy array's buffer), any length/alignment.
@@ -356,12 +358,7 @@ def crc32(data, value: int = 0) -> int:
     view = memoryview(data)
     if view.nbytes < SMALL_BYTES or not view.c_contiguous:
         return zlib.crc32(data, value)  # (a non-contiguous buffer: zlib's own error)
-    b = np.frombuffer(view.cast("B") if view.format != "B" or view.ndim != 1 else view, dtype=np.uint8)
-    head = -b.__array_interface__["data"][0] & 7  # to an 8-byte boundary: aligned uint64 loads (.ctypes: ~2 us)
-    n_words = ((b.shape[0] - head) >> 4) << 1
-    end = head + 8 * n_words
-    crc = zlib.crc32(b[:head], value)
-    words = b[head:end].view(np.uint64)
-    words.flags.writeable = False  # (a view of ours; one compiled signature, read-only, for bytes and arrays alike)
-    crc = int(_KERNELS[LANES](words, np.uint64(crc ^ _MASK32))) ^ _MASK32
-    return zlib.crc32(b[end:], crc)
+    b = np.frombuffer(view, dtype=np.uint8)
+    b.flags.writeable = False  # (a view of ours; one compiled signature, read-only, for bytes and arrays alike)
+    crc = _KERNELS[LANES](b, zlib.crc32(b"", value) ^ _MASK32) ^ _MASK32  # (zlib.crc32(b"", v): v as zlib takes it)
+    return zlib.crc32(b[b.shape[0] & ~15:], crc)
