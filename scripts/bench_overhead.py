@@ -55,6 +55,26 @@ def _crc_times(arrays: list[np.ndarray], repeats: int) -> tuple[float, float, in
     return best[zlib.crc32], best[checksum.crc32], sum(v.nbytes for v in views)
 
 
+def _kernel_widths(arrays: list[np.ndarray], repeats: int) -> dict[str, float]:
+    """zlib.crc32's time over each kernel width's this CPU has (xmm, ymm, zmm; the widest is what crc32 uses), on
+    the arrays' bytes: ratios, best of ``repeats`` each, interleaved."""
+    views = []
+    for a in arrays:
+        if np.ndim(a) and a.nbytes >= checksum.SMALL_BYTES:
+            v = np.frombuffer(np.ascontiguousarray(a), dtype=np.uint8)
+            v.flags.writeable = False
+            views.append(v)
+    fns = {"zlib": lambda v: zlib.crc32(v)}
+    for lanes in (1, 2, 4):
+        if 0 < lanes <= checksum.LANES:
+            fns[{1: "xmm", 2: "ymm", 4: "zmm"}[lanes]] = lambda v, k=checksum._KERNELS[lanes]: k(v, 0)
+    best = dict.fromkeys(fns, np.inf)
+    for _ in range(max(repeats, 5) + 1):
+        for name, fn in fns.items():
+            best[name] = min(best[name], _timed(lambda: [fn(v) for v in views]))
+    return {name: best["zlib"] / t for name, t in best.items() if name != "zlib"}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=5.0)
@@ -96,6 +116,7 @@ def main() -> None:
         size = (tmp / "t0.npz").stat().st_size
         with np.load(tmp / "t0.npz") as z:
             t_zlib, t_fast, n_crc = _crc_times([z[k] for k in z.files], args.repeats)
+            widths = _kernel_widths([z[k] for k in z.files], args.repeats)
     loop = best.pop("loop")
     total = best["write_run (all of it)"]
     sha = best.pop("(manifest re-reading the file: SHA-256)")
@@ -112,6 +133,9 @@ def main() -> None:
           f"({n_crc / t_zlib / 1e9:.1f} GB/s), checksum.crc32 {t_fast * 1e3:.2f} ms ({n_crc / t_fast / 1e9:.1f} GB/s): "
           f"{t_zlib / t_fast:.1f}x ({_KERNEL_NAMES[checksum.LANES]}; "
           f"zlib {zlib.ZLIB_RUNTIME_VERSION})")
+    if widths:
+        print("  each kernel width on the arrays of >= SMALL_BYTES (the whole 16-byte blocks), zlib.crc32's time / the "
+              "kernel's: " + ", ".join(f"{name} {ratio:.1f}x" for name, ratio in widths.items()))
     print(f"(load average {os.getloadavg()[0]:.1f}, at the start {load0:.1f})")
 
 
