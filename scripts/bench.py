@@ -83,8 +83,9 @@ def main() -> None:
     print(f"single-run floor {floor:.2f} us/step = MuJoCo's C rollout of the run's steps {roll:.2f} + Pinocchio's "
           f"nominal terms {terms['floor']:.2f}, the cheapest of: {bench_floor.terms_breakdown(terms)}")
     print(f"single run / single-run floor = {loop / floor:.2f} x   (target <= 1.75: "
-          f"{'met' if loop / floor <= 1.75 else 'NOT met'}); the loop calls crba (world) + rnea per step "
-          f"({terms['two_per_arm']:.2f} us)")
+          f"{'met' if loop / floor <= 1.75 else 'NOT met'}); the loop calls " + (
+              f"crba (world) + rnea per step ({terms['two_per_arm']:.2f} us)" if len(setup.controller.terms.calls) == 2
+              else f"computeAllTerms per step ({terms['all_terms_call']:.2f} us: one call, cheaper for a small arm)"))
     print(f"    the same ratio within each repetition: median {per_repeat[len(per_repeat) // 2]:.2f} x, "
           f"range {per_repeat[0]:.2f}-{per_repeat[-1]:.2f} x (load changes between repetitions move the best-of ratio)")
     worst = 0.0

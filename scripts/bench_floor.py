@@ -11,7 +11,7 @@ The nominal terms are the ones the laws need (H0, C0 v + g0, g0 at the evaluatio
 cheapest algorithms for them, timed "without a Python call per term": the cheapest of ``crba`` +
 ``nonLinearEffects`` + ``computeGeneralizedGravity`` and of ``crba`` (world convention) + ``rnea`` (the
 loop's two calls), each by per-arm calls and by one call of each over a model of 8 copies of the arm (the
-binding's cost shared by 8 arms), per arm (see :func:`terms_timer`).
+binding's cost shared by 8 arms), per arm, and of one ``computeAllTerms`` per arm (see :func:`terms_timer`).
 
     python scripts/bench_floor.py [--scenario NAME] [--batch R]
 """
@@ -115,9 +115,9 @@ def terms_timer(model: "pin.Model", n_calls: int = 5000, seed: int = 0):
       then -A_lin^T g from crba's momentum matrix, a few multiplications in the loop's kernel, not counted here).
 
     Returns:
-        A callable; each call returns ``floor`` (the cheapest of the four), ``three_per_arm``,
+        A callable; each call returns ``floor`` (the cheapest of the five), ``three_per_arm``,
         ``three_forest_8``, ``two_per_arm``, ``two_forest_8`` and ``all_terms_call`` (one ``computeAllTerms``
-        per arm: the same terms in one call, for comparison).
+        per arm: the same terms in one call, what a single small arm's loop calls).
     """
     rng = np.random.default_rng(seed)
     q, v = rng.uniform(-1, 1, model.nq), rng.uniform(-1, 1, model.nv)
@@ -159,7 +159,7 @@ def terms_timer(model: "pin.Model", n_calls: int = 5000, seed: int = 0):
 
     def once() -> dict[str, float]:
         out = {key: _best(fn, units, 1) for key, (fn, units) in timed.items()}
-        out["floor"] = min(out[k] for k in ("three_per_arm", "three_forest_8", "two_per_arm", "two_forest_8"))
+        out["floor"] = min(out.values())
         return out
     return once
 

@@ -17,7 +17,7 @@ import pytest
 from vsc_robot import models, scenario, sweep
 from vsc_robot.build import batch_key, build, build_batch
 from vsc_robot.errors import ScenarioError, SimulationDiverged
-from vsc_robot.nominal import NominalModel, forest_term_views
+from vsc_robot.nominal import NominalModel, _term_views, forest_term_views
 from vsc_robot.plant import BatchPlant, Plant
 from vsc_robot.run import run, run_batch, simulate_batch_setups, simulate_setup
 from vsc_robot.scenario_nominal import nominal_model
@@ -111,12 +111,14 @@ def test_forest_terms_are_the_arms_terms_on_the_diagonal_blocks():
 
 @pytest.mark.parametrize("name", ["oh1994_two_link", "panda", "ur5_realistic"])
 def test_the_loops_nominal_terms_are_computeAllTerms_bit_for_bit(name):
-    """crba (world convention) + rnea + g0 from the momentum matrix: the stored results' computeAllTerms values,
-    sign of zero included, alone and in a forest of three arms; the default crba and computeGeneralizedGravity
-    are not (the comparison can tell)."""
+    """crba (world convention) + rnea + g0 from the momentum matrix, or one computeAllTerms + g0 from its momentum
+    matrix: the stored results' computeAllTerms values, sign of zero included, alone and in a forest of three
+    arms; the default crba and computeGeneralizedGravity are not (the comparison can tell)."""
     nom = nominal_model(scenario.load(name))
     model, data = nom.model, nom.model.createData()
     one, forest = nom.term_views(), forest_term_views([nom] * 3)
+    other = _term_views(model, one_call=len(one.calls) == 2)  # the other way for one arm: the same bits
+    assert len(other.calls) != len(one.calls)
     n = nom.n_joints
     rng = np.random.default_rng(3)
     points = [np.zeros(n)] + [rng.uniform(-3, 3, n) for _ in range(40)] + \
@@ -126,8 +128,9 @@ def test_the_loops_nominal_terms_are_computeAllTerms_bit_for_bit(name):
         v = rng.uniform(-3, 3, n)
         pin.computeAllTerms(model, data, q, v)
         want = (np.triu(data.M).tobytes(), data.nle.tobytes(), data.g.tobytes())
-        one.update(q, v)
-        assert (np.triu(one.h0).tobytes(), one.nle.tobytes(), one.g0.tobytes()) == want
+        for views in (one, other):
+            views.update(q, v)
+            assert (np.triu(views.h0).tobytes(), views.nle.tobytes(), views.g0.tobytes()) == want
         forest.update(np.tile(q, 3), np.tile(v, 3))
         for r in range(3):
             b = slice(r * n, (r + 1) * n)

@@ -100,7 +100,7 @@ class NominalModel:
 
     def term_views(self) -> "TermViews":
         """The hot-loop form: this arm's nominal terms, refreshed in place (see :class:`TermViews`)."""
-        return _term_views(self.model)
+        return _term_views(self.model, one_call=self.n_joints <= ONE_CALL_MAX_JOINTS)
 
     def joint_limits(self) -> np.ndarray:
         """Joint ranges recorded in the model, shape (n, 2), rad (+-inf where none).
@@ -149,7 +149,8 @@ class TermViews:
 
     Per step the loop writes p into :attr:`q` and :attr:`v` and calls each of :attr:`calls` in order:
     Pinocchio's ``crba`` in the world convention (H0, and the momentum matrix A it builds on the way) and
-    ``rnea`` with zero acceleration (C0 v + g0); its compiled kernel then takes g0 from A
+    ``rnea`` with zero acceleration (C0 v + g0), or for a small arm alone one ``computeAllTerms`` (the same
+    values and A, in one call: :data:`ONE_CALL_MAX_JOINTS`); its compiled kernel then takes g0 from A
     (:func:`gravity_torque`). These are the cheapest of Pinocchio's algorithms for the three terms, measured
     (``scripts/bench_floor.py``), and they give ``computeAllTerms``' values bit for bit (which the stored
     results were computed with; tested): ``crba``'s default local convention and ``nonLinearEffects`` /
@@ -185,15 +186,26 @@ class TermViews:
         gravity_torque(self.ag_t, self.gravity, self.g0)
 
 
-def _term_views(model: "pin.Model") -> TermViews:
+#: Arms of at most this many joints (alone, not in a forest) get their terms from one ``computeAllTerms``
+#: call instead of crba + rnea: the same values bit for bit (it computes H0 and C0 v + g0 by the same
+#: formulas and leaves the same momentum matrix; tested), and for a small arm one call's binding cost
+#: outweighs the terms it computes in vain (us per step, one arm, quiet: two-link 1.12 against 1.23; UR5 2.77
+#: against 2.20, Panda 3.26 against 2.47).
+ONE_CALL_MAX_JOINTS = 3
+
+
+def _term_views(model: "pin.Model", one_call: bool = False) -> TermViews:
     data = model.createData()
     m = model.nv
     q, v, zero_acc = np.zeros(model.nq), np.zeros(m), np.zeros(m)
-    calls = (functools.partial(pin.crba, model, data, q, pin.Convention.WORLD),
-             functools.partial(pin.rnea, model, data, q, v, zero_acc))
+    if one_call:
+        calls = (functools.partial(pin.computeAllTerms, model, data, q, v),)
+    else:
+        calls = (functools.partial(pin.crba, model, data, q, pin.Convention.WORLD),
+                 functools.partial(pin.rnea, model, data, q, v, zero_acc))
     for call in calls:  # fills the outputs once (Data holds them from its creation: no reallocation later)
         call()
-    h0, nle, ag_t = data.M, data.tau, data.Ag.T
+    h0, nle, ag_t = data.M, (data.nle if one_call else data.tau), data.Ag.T
     if not (h0.flags.f_contiguous and nle.flags.c_contiguous and ag_t.flags.c_contiguous and ag_t.shape == (m, 6)):
         raise RuntimeError("nominal terms: Pinocchio's Data arrays are not laid out as the loop reads them")
     views = TermViews(calls=calls, q=q, v=v, h0=h0, nle=nle, ag_t=ag_t,
