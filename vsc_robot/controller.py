@@ -17,8 +17,8 @@ Per control step k, in error coordinates e1 = q - theta_d, e2 = qdot - theta_d':
 
     estimator  (q_meas_k, theta_d_k, theta_d'_k, d_{k-1})    -> (e1_hat_k, e2_hat_k)
     law        (e1_hat_k, e2_hat_k)                         -> evaluation point p_k = (q_eval, v_eval)
-    nominal    H0(q_eval), C0(q_eval, v_eval) v_eval + g0, g0  (Pinocchio's crba and rnea, g0 from crba's
-               momentum matrix: :class:`vsc_robot.nominal.TermViews`)
+    nominal    H0(q_eval), C0(q_eval, v_eval) v_eval + g0, g0  (Pinocchio's crba and rnea, or computeAllTerms
+               for a small arm; g0 from the momentum matrix: :class:`vsc_robot.nominal.TermViews`)
     law        (theta_d''_k, e_hat_k, H0, C0 v + g0, g0)      -> tau_k (within the known limits), d_k
 
 where d_k = -theta_d''_k + H0^-1 (tau_k - C0 v - g0) is the model input a model-based estimator
@@ -179,10 +179,7 @@ class Composition:
                                              terms.nle, terms.ag_t, terms.gravity, terms.g0))
         pre, post = self._entries
         pre(k, q_meas, qd_true, self.ref, bus, est.code, est.st, est.mat, law.code, law.st, law.mat)
-        terms.q[:] = bus[BUS.q_eval]
-        terms.v[:] = bus[BUS.v_eval]
-        for call in terms.calls:
-            call()
+        terms.refresh(bus[BUS.q_eval], bus[BUS.v_eval])
         post(k, self.ref, bus, law.code, law.st, law.mat, terms.h0, terms.nle, terms.ag_t, terms.gravity, terms.g0)
         return bus[BUS.tau]
 

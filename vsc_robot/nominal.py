@@ -177,12 +177,16 @@ class TermViews:
     gravity: np.ndarray
     g0: np.ndarray
 
-    def update(self, q: np.ndarray, v: np.ndarray) -> None:
-        """Refreshes every term at (q, v) from Python (g0 included): what one step of the loop does."""
+    def refresh(self, q: np.ndarray, v: np.ndarray) -> None:
+        """Runs Pinocchio's calls at (q, v): h0, nle and ag_t, not g0 (the loop's kernel takes it from ag_t)."""
         self.q[:] = q
         self.v[:] = v
         for call in self.calls:
             call()
+
+    def update(self, q: np.ndarray, v: np.ndarray) -> None:
+        """Refreshes every term at (q, v) from Python, g0 included."""
+        self.refresh(q, v)
         gravity_torque(self.ag_t, self.gravity, self.g0)
 
 
