@@ -5,8 +5,10 @@ For each arm (the two-link thesis scenario, the Panda) and each batch size R, R 
 and run by vsc_robot.simulate.simulate_batch in this process (no pool: the closed loop only). Prints:
 
 * the cost per run-step: batch wall time / (R x control steps), reset and trajectory views included;
-* the batched floor per run-step (scripts/bench_floor.py): one bare ``mj_step`` of the same R-arm model,
-  per arm, + Pinocchio's crba + nle + gravity of one arm; their ratio (target <= 1.5x);
+* the batched floor per run-step (scripts/bench_floor.py): MuJoCo's C rollout of the same R-arm model through
+  the batch's own torques, per arm and control period (as the single-run floor replays the run's), + Pinocchio's
+  nominal terms of one arm by the cheapest way measured; their ratio (target <= 1.5x); beside it the ratio to
+  the floor of a bare ``mj_step`` from rest without torque (what this script measured before);
 * the spread of the cost per run-step from R = 8 to 64 (target: within 20 %), and the spreads of the floor
   and of the ratio beside it (a floor that falls with R takes the loop's cost with it);
 * where the cost per run-step goes: the loop's own Pinocchio calls timed alone, the bare mj_step, and the
@@ -58,11 +60,17 @@ def bench(name: str, sizes: list[int], duration: float, repeats: int) -> tuple[l
         batch = build_batch(setups_for(name, R, duration))
         out = simulate_batch_setups(batch)  # compile (or load from numba's cache), first touch of the log
         if any(not hasattr(o, "t") for o in out):
-            print(f"{name} R={R}: a run diverged ({next(o for o in out if not hasattr(o, 't'))}); figures cover the batch")
+            raise SystemExit(f"{name} R={R}: a run diverged ({next(o for o in out if not hasattr(o, 't'))})")
+        # The floor steps the batch's own R-arm model through the batch's own torques, in C (as the single-run
+        # floor does): MuJoCo costs a little more per step when the arms move than at rest with no torque.
+        n_sub = round(one.scenario.control_dt / batch.plant.dt)
+        ctrl = np.repeat(np.stack([o.tau_cmd for o in out], axis=1).reshape(n_steps, -1), n_sub, axis=0)
+        q0, qd0 = np.stack([st.q0 for st in batch.setups]).reshape(-1), np.stack([st.qd0 for st in batch.setups]).reshape(-1)
+        roll = bench_floor.model_rollout_timer(batch.plant.model, q0, qd0, ctrl)
         del out
-        # the batch's own compiled model: the floor steps the same R-arm model
-        cases.append({"R": R, "batch": batch, "step_once": _step_timer(batch.plant.model, R),
-                      "loop": [], "step": [], "terms": [], "own_terms": []})
+        cases.append({"R": R, "batch": batch, "step_once": lambda roll=roll, R=R: roll() / R, "n_sub": n_sub,
+                      "rest_once": _step_timer(batch.plant.model, R),
+                      "loop": [], "step": [], "rest": [], "terms": [], "own_terms": []})
     for rep in range(repeats):
         for c in cases[rep % len(cases):] + cases[:rep % len(cases)]:
             R, batch = c["R"], c["batch"]
@@ -70,6 +78,7 @@ def bench(name: str, sizes: list[int], duration: float, repeats: int) -> tuple[l
             simulate_batch_setups(batch)
             c["loop"].append((time.perf_counter() - t0) / (R * n_steps) * 1e6)
             c["step"].append(c["step_once"]())
+            c["rest"].append(c["rest_once"]())
             c["terms"].append(terms_once()["floor"])
             c["own_terms"].append(_own_terms_us(batch, n_steps))
     costs, floors = [], []
@@ -77,18 +86,21 @@ def bench(name: str, sizes: list[int], duration: float, repeats: int) -> tuple[l
         R, batch = c["R"], c["batch"]
         rows = len(LOG) + len(batch.controller.signal_names)
         log_mb = R * rows * n_steps * batch.plant.n_joints * 8 / 1e6
-        loop_us, floor = min(c["loop"]), min(c["step"]) + min(c["terms"])
-        per_repeat = sorted(lp / (st + tm) for lp, st, tm in zip(c["loop"], c["step"], c["terms"]))
+        n_sub = c["n_sub"]  # physics steps per control period
+        loop_us, floor = min(c["loop"]), n_sub * min(c["step"]) + min(c["terms"])
+        per_repeat = sorted(lp / (n_sub * st + tm) for lp, st, tm in zip(c["loop"], c["step"], c["terms"]))
         costs.append(loop_us)
         floors.append(floor)
-        print(f"{name:16s} R={R:3d}: {loop_us:6.2f} us per run-step; floor {floor:5.2f} (batched mj_step "
-              f"{min(c['step']):.2f} + nominal terms {min(c['terms']):.2f} per arm) -> {loop_us / floor:4.2f} x "
+        print(f"{name:16s} R={R:3d}: {loop_us:6.2f} us per run-step; floor {floor:5.2f} (MuJoCo's C rollout of the "
+              f"batch's torques {n_sub * min(c['step']):.2f} + nominal terms {min(c['terms']):.2f} per arm) -> {loop_us / floor:4.2f} x "
               f"(target <= 1.5: {'met' if loop_us / floor <= 1.5 else 'NOT met'}; within each repetition median "
               f"{per_repeat[len(per_repeat) // 2]:.2f} x); log {log_mb:.0f} MB")
-        n_sub = round(one.scenario.control_dt / batch.plant.dt)
+        rest_floor = n_sub * min(c["rest"]) + min(c["terms"])
+        print(f"{'':16s}        (against the floor of bare mj_step from rest without torque, {rest_floor:.2f}: "
+              f"{loop_us / rest_floor:.2f} x)")
         rest = loop_us - min(c["own_terms"]) - n_sub * min(c["step"])
         print(f"{'':16s}        where it goes, us per run-step: the loop's Pinocchio calls (crba + rnea per group "
-              f"of up to {ARMS_PER_MODEL} arms) {min(c['own_terms']):.2f}, {n_sub} bare mj_step "
+              f"of up to {ARMS_PER_MODEL} arms) {min(c['own_terms']):.2f}, MuJoCo's {n_sub} step(s) "
               f"{n_sub * min(c['step']):.2f}, the rest (kernel: sensor, estimator, law, log, actuator; Python per "
               f"step; trajectories) {rest:.2f}")
     return costs, floors

@@ -48,7 +48,11 @@ def rollout_us(xml: str, q0: np.ndarray, qd0: np.ndarray, ctrl: np.ndarray, repe
 def rollout_timer(xml: str, q0: np.ndarray, qd0: np.ndarray, ctrl: np.ndarray):
     """A callable timing one C rollout of ``ctrl`` (shape (steps, nu)) from (q0, qd0): us per physics step
     (outputs preallocated; the rollout object is kept open, so call it from one thread)."""
-    m = mujoco.MjModel.from_xml_string(xml)
+    return model_rollout_timer(mujoco.MjModel.from_xml_string(xml), q0, qd0, ctrl)
+
+
+def model_rollout_timer(m: "mujoco.MjModel", q0: np.ndarray, qd0: np.ndarray, ctrl: np.ndarray):
+    """:func:`rollout_timer` of a compiled model (a batch's R-arm model: q0, qd0 its whole qpos, qvel)."""
     d = mujoco.MjData(m)
     d.qpos[:] = q0
     d.qvel[:] = qd0
