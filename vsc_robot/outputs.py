@@ -49,10 +49,10 @@ import sys
 import tempfile
 import threading
 import time
-import zlib
 from pathlib import Path
 from typing import Callable, Iterator
 
+from vsc_robot import checksum
 from vsc_robot.errors import OutputError
 
 #: Longest run or sweep name: leaves room for the temporary-name decoration within NAME_MAX (255 bytes).
@@ -566,7 +566,7 @@ def _crc32_below(directory: Path, rel: str) -> str:
     fd = _open_below(directory, rel)
     with os.fdopen(fd, "rb") as f:
         while chunk := f.read(1 << 20):
-            crc = zlib.crc32(chunk, crc)
+            crc = checksum.crc32(chunk, crc)  # the writer's fast CRC-32 (zlib's value), 1 MB at a time
     return f"{crc:08x}"
 
 
